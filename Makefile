@@ -1,0 +1,77 @@
+# ropa — the two commands a new user needs are `make demo` and `make test` (see README.md).
+# Both set up what they need and are idempotent:
+#   * Debian packages (software Vulkan for the headless renderer) when missing;
+#   * a Python virtual environment built from the pinned python/requirements*.txt, kept OUTSIDE the
+#     checkout in a cache directory keyed by a hash of those files, so a fresh clone on the same machine
+#     reuses it. Override the location with ROPA_VENV=/path (used as is) or ROPA_CACHE=/dir.
+
+SHELL := /bin/bash
+.SHELLFLAGS := -eu -o pipefail -c
+.DEFAULT_GOAL := help
+
+PYTHON ?= python3
+REQS := $(sort $(wildcard python/requirements*.txt))
+REQ_HASH := $(shell cat $(REQS) | sha256sum | cut -c1-16)
+ROPA_CACHE ?= $(or $(XDG_CACHE_HOME),$(HOME)/.cache)/ropa
+ROPA_VENV ?= $(ROPA_CACHE)/venv-$(REQ_HASH)
+VENV_OK := $(ROPA_VENV)/.ropa-requirements-ok
+APT_PACKAGES := mesa-vulkan-drivers libvulkan1
+CARGO ?= cargo
+export ROPA_VENV
+
+.PHONY: help demo test sysdeps venv build check fmt bench clean-venv
+
+help:
+	@echo "make demo   - set up and run ropa on the bundled demo"
+	@echo "make test   - set up and run every test (Rust and Python)"
+	@echo "make bench  - run the criterion benchmarks"
+	@echo "virtual environment: $(ROPA_VENV)"
+
+# Debian packages, installed only when missing (root, or sudo when available).
+sysdeps:
+	@missing=""; for p in $(APT_PACKAGES); do \
+	  dpkg-query -W -f='$${Status}' "$$p" 2>/dev/null | grep -q "install ok installed" || missing="$$missing $$p"; \
+	done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing Debian packages:$$missing"; \
+	  if [ "$$(id -u)" = 0 ]; then SUDO=""; elif command -v sudo >/dev/null; then SUDO=sudo; \
+	  else echo "error: need root or sudo to install:$$missing" >&2; exit 1; fi; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$missing; \
+	fi
+
+# The virtual environment: the marker file holds the hash of the pinned requirements. Another hash
+# (stale) or a half-built one (marker "building") is rebuilt from scratch; a directory that ropa did not
+# create (no marker: for example ROPA_VENV pointing at your own environment) is never deleted, only
+# installed into. File times play no part, so a fresh clone reuses the cached environment.
+venv:
+	@state="$$(cat "$(VENV_OK)" 2>/dev/null || true)"; \
+	if [ "$$state" != "$(REQ_HASH)" ]; then \
+	  echo "setting up Python environment $(ROPA_VENV) (requirements $(REQ_HASH))"; \
+	  if [ -n "$$state" ]; then rm -rf "$(ROPA_VENV)"; fi; \
+	  [ -x "$(ROPA_VENV)/bin/python" ] || $(PYTHON) -m venv "$(ROPA_VENV)"; \
+	  echo building > "$(VENV_OK)"; \
+	  "$(ROPA_VENV)/bin/python" -m pip install --quiet --upgrade pip; \
+	  "$(ROPA_VENV)/bin/python" -m pip install --quiet $(addprefix -r ,$(REQS)); \
+	  echo "$(REQ_HASH)" > "$(VENV_OK)"; \
+	fi
+
+build:
+	$(CARGO) build --release --locked
+
+check:
+	$(CARGO) fmt --all -- --check
+	$(CARGO) clippy --all-targets --locked -- -D warnings
+
+test: sysdeps venv check
+	$(CARGO) build --locked --bin ropa
+	ROPA_BIN="$(CURDIR)/target/debug/ropa" $(CARGO) test --locked
+	ROPA_BIN="$(CURDIR)/target/debug/ropa" "$(ROPA_VENV)/bin/python" -m pytest -q tests/python
+
+bench: sysdeps venv
+	ROPA_VENV="$(ROPA_VENV)" $(CARGO) bench --locked
+
+demo: sysdeps venv build
+	./scripts/demo.sh
+
+clean-venv:
+	rm -rf "$(ROPA_VENV)"

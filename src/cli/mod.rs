@@ -1,0 +1,101 @@
+//! Command-line interface: raw flags (clap) are kept apart from the validated run configuration;
+//! each subcommand lives in its own file and returns `anyhow::Result`, and [`main`] maps the outcome
+//! to the exit codes documented in README.md.
+//!
+//! Exit codes: 0 success; 1 the job failed (unreachable pose, I/O error, bad episode in a batch);
+//! 2 bad usage or configuration (unknown flag, malformed list, invalid config field).
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Exit code: the job failed.
+pub const EXIT_FAILURE: u8 = 1;
+/// Exit code: bad usage or configuration.
+pub const EXIT_USAGE: u8 = 2;
+
+/// An error caused by the user's flags or configuration (exit code 2), as opposed to a failure of the
+/// job itself (exit code 1).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct UsageError(pub String);
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "ropa",
+    version,
+    about = "Synthetic robot pose generation for RGB-D bimanual data augmentation"
+)]
+struct Cli {
+    /// Log filter (RUST_LOG syntax), e.g. `info` or `ropa=debug`.
+    #[arg(long, global = true, default_value = "warn", env = "ROPA_LOG")]
+    log: String,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {}
+
+/// Parse the process arguments, run the subcommand and return the exit code.
+#[allow(unreachable_code, unused_variables)] // no subcommands yet: the robot commands land next
+pub fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(err) => {
+            // clap prints help/version on stdout (exit 0) and usage errors on stderr (exit 2)
+            let code = err.exit_code();
+            let _ = err.print();
+            return ExitCode::from(u8::try_from(code).unwrap_or(EXIT_USAGE));
+        }
+    };
+    init_logging(&cli.log);
+    let result: anyhow::Result<()> = match cli.command {};
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {}", error_chain(&err));
+            if err.chain().any(|cause| cause.is::<UsageError>()) {
+                ExitCode::from(EXIT_USAGE)
+            } else {
+                ExitCode::from(EXIT_FAILURE)
+            }
+        }
+    }
+}
+
+/// The error and its causes on one line, separated by `: `.
+pub fn error_chain(err: &anyhow::Error) -> String {
+    err.chain()
+        .map(|cause| cause.to_string())
+        .collect::<Vec<_>>()
+        .join(": ")
+}
+
+fn init_logging(filter: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_new(filter)
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+/// Parse a comma-separated list of finite numbers (`--q=-0.3,1.2` or `--q -0.3,1.2`); `what` names
+/// the flag in the error.
+pub fn parse_list(what: &str, text: &str) -> Result<Vec<f64>, UsageError> {
+    text.split(',')
+        .map(|item| {
+            let item = item.trim();
+            match item.parse::<f64>() {
+                Ok(v) if v.is_finite() => Ok(v),
+                Ok(v) => Err(UsageError(format!(
+                    "{what}: value {v} is not finite (in {text:?})"
+                ))),
+                Err(_) => Err(UsageError(format!(
+                    "{what}: {item:?} is not a number (in {text:?})"
+                ))),
+            }
+        })
+        .collect()
+}
