@@ -21,3 +21,4 @@
 //! `[x, y, z, w]`; cameras use the OpenCV axes (x right, y down, z forward).
 
 pub mod cli;
+pub mod robot;
