@@ -205,7 +205,11 @@ class SynthModels:
 
     def to(self, device: torch.device, dtype: torch.dtype | None = None) -> "SynthModels":
         for m in self.modules().values():
-            m.to(device=device, dtype=dtype)
+            current = next(m.parameters()).dtype
+            if dtype is None or dtype == current:
+                m.to(device=device)
+            else:
+                m.to(device=device, dtype=dtype)
         return self
 
     @torch.no_grad()
