@@ -18,6 +18,9 @@ VENV_OK := $(ROPA_VENV)/.ropa-requirements-ok
 APT_PACKAGES := mesa-vulkan-drivers libvulkan1
 CARGO ?= cargo
 export ROPA_VENV
+# pyo3 (src/synth) builds against, and embeds, the venv's Python (CPython 3.11 from pyenv, built with
+# --enable-shared, so libpython3.11.so exists; build.rs sets an rpath to it).
+export PYO3_PYTHON := $(ROPA_VENV)/bin/python
 
 .PHONY: help demo test sysdeps venv build check fmt bench clean-venv
 
@@ -55,17 +58,17 @@ venv:
 	  echo "$(REQ_HASH)" > "$(VENV_OK)"; \
 	fi
 
-build:
+build: venv
 	$(CARGO) build --release --locked
 
-check:
+check: venv
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --all-targets --locked -- -D warnings
 
 test: sysdeps venv check
 	$(CARGO) build --locked --bin ropa
 	ROPA_BIN="$(CURDIR)/target/debug/ropa" $(CARGO) test --locked
-	ROPA_BIN="$(CURDIR)/target/debug/ropa" "$(ROPA_VENV)/bin/python" -m pytest -q tests/python
+	ROPA_BIN="$(CURDIR)/target/debug/ropa" "$(ROPA_VENV)/bin/python" -m pytest -q python/tests $(wildcard tests/python)
 
 bench: sysdeps venv
 	ROPA_VENV="$(ROPA_VENV)" $(CARGO) bench --locked
