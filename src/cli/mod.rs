@@ -10,6 +10,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 pub mod robot;
+pub mod train;
 
 /// Exit code: the job failed.
 pub const EXIT_FAILURE: u8 = 1;
@@ -41,6 +42,8 @@ enum Command {
     /// Robot model checks: forward kinematics, inverse kinematics, inverse dynamics, rig check.
     #[command(subcommand)]
     Robot(robot::RobotCommand),
+    /// Train the pose-conditioned ControlNet (or the concat UNet) from a TOML config.
+    TrainControlnet(train::TrainArgs),
 }
 
 /// Parse the process arguments, run the subcommand and return the exit code.
@@ -55,8 +58,9 @@ pub fn main() -> ExitCode {
         }
     };
     init_logging(&cli.log);
-    let result = match cli.command {
+    let result: anyhow::Result<()> = match cli.command {
         Command::Robot(cmd) => robot::run(cmd),
+        Command::TrainControlnet(args) => train::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
