@@ -22,5 +22,7 @@
 //! `[x, y, z, w]`; cameras use the OpenCV axes (x right, y down, z forward).
 
 pub mod cli;
+pub mod contact;
+pub mod perturb;
 pub mod robot;
 pub mod synth;

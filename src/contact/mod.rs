@@ -1,0 +1,764 @@
+//! Contact detection per arm from joint-torque residuals (ROPA §III-C, after Zhang et al., *Robot
+//! collision detection without external sensors based on time-series analysis*, 2020).
+//!
+//! For each step the residual is `μ_ext = μ_measured − μ̂_model`, where the model is
+//! 1. rigid-body inverse dynamics, RNEA(q, q̇, q̈), from the URDF's inertias, with q̇ and q̈ taken from the
+//!    data (velocities) or from a local quadratic (Savitzky–Golay) fit of the positions, which also
+//!    smooths them;
+//! 2. a friction model per joint, viscous + Coulomb (`b_v q̇ + Σ b_c,i tanh(q̇ / ε_i) + b_0`), fitted by
+//!    least squares on the calibration steps (the first steps of the episode, assumed contact-free),
+//!    then refitted on every step the first pass found contact-free;
+//! 3. an autoregressive model AR(p) of what is left, per joint, fitted by least squares on the same
+//!    steps; it predicts the next contact-free residual from the previous ones.
+//!
+//! Dynamic threshold: the innovation (residual minus the AR prediction) of each joint is divided by
+//! its standard deviation over a sliding window of recent contact-free steps; contact starts when the
+//! largest normalised innovation exceeds `threshold_sigma` for `onset_steps` consecutive steps, and ends
+//! when it stays below `release_sigma` for `release_steps` steps (hysteresis). While in contact the AR
+//! model is fed its own predictions, so a sustained external torque (holding an object) stays
+//! detected instead of being absorbed into the prediction.
+//!
+//! Optionally the gripper adds evidence: commanded closed while the fingers stall short of closed.
+//!
+//! Units: torques N·m (N for prismatic joints), time s. Must not depend on: render, synth.
+
+// Time series × joints: index loops read like the maths.
+#![allow(clippy::needless_range_loop)]
+
+use nalgebra::{DMatrix, DVector, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::robot::{rnea, RobotData, RobotModel};
+
+/// Errors of contact detection; each names the arm, step or field at fault.
+#[derive(Debug, thiserror::Error)]
+pub enum ContactError {
+    #[error("{arm}: {field} has {got} steps, expected {expected}")]
+    Length {
+        arm: String,
+        field: String,
+        got: usize,
+        expected: usize,
+    },
+    #[error("{arm}: {field} at step {step} has {got} values, expected {expected}")]
+    Width {
+        arm: String,
+        field: String,
+        step: usize,
+        got: usize,
+        expected: usize,
+    },
+    #[error("{arm}: {field} at step {step} is not finite")]
+    NotFinite {
+        arm: String,
+        field: String,
+        step: usize,
+    },
+    #[error("{arm}: time stamps must increase (step {step})")]
+    Time { arm: String, step: usize },
+    #[error("{arm}: {steps} steps is too short: calibration needs {needed} (calibration_steps = {calibration})")]
+    TooShort {
+        arm: String,
+        steps: usize,
+        needed: usize,
+        calibration: usize,
+    },
+    #[error("contact config: field `{field}` = {value}: {reason}")]
+    Config {
+        field: String,
+        value: String,
+        reason: String,
+    },
+    #[error("{arm}: robot model: {source}")]
+    Robot {
+        arm: String,
+        #[source]
+        source: crate::robot::RobotError,
+    },
+}
+
+/// How the gripper's evidence combines with the torque evidence.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum GripperEvidence {
+    /// Torques only.
+    #[default]
+    Off,
+    /// Contact when the torques say so or the gripper holds something.
+    Or,
+    /// Contact only when both say so.
+    And,
+}
+
+/// Detector settings (the `[contact]` table of a task config).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct ContactConfig {
+    /// First steps of each episode assumed contact-free: friction and AR models are fitted on them.
+    pub calibration_steps: usize,
+    /// AR model order p.
+    pub ar_order: usize,
+    /// Onset threshold, in standard deviations of the innovation.
+    pub threshold_sigma: f64,
+    /// Release threshold (hysteresis), in standard deviations.
+    pub release_sigma: f64,
+    /// Consecutive steps above the threshold before contact is declared.
+    pub onset_steps: usize,
+    /// Consecutive steps below the release threshold before contact ends.
+    pub release_steps: usize,
+    /// Sliding window (steps) of contact-free innovations for the standard deviation.
+    pub window: usize,
+    /// Half-width (steps) of the quadratic fit used for q̇ and q̈ from positions.
+    pub derivative_half_width: usize,
+    /// Use the recorded joint velocities for q̇ when present (q̈ is always differentiated).
+    pub use_recorded_velocity: bool,
+    /// Smoothing velocities ε of the Coulomb terms `tanh(q̇/ε)`, rad/s (one term each).
+    pub coulomb_velocities: Vec<f64>,
+    /// Extra passes that refit friction and AR models on every step the previous pass found
+    /// contact-free (the episode is processed offline, as a whole).
+    pub refit_passes: usize,
+    /// Ridge weight of the friction fit, per fitted step (features are O(1)).
+    pub friction_ridge: f64,
+    /// Lower bound of the standard deviation, N·m (a noiseless signal would otherwise flag everything).
+    pub sigma_floor: f64,
+    /// Gripper evidence.
+    pub gripper_evidence: GripperEvidence,
+    /// The gripper is commanded closed when its command is below this (gripper joint units, m).
+    pub gripper_closed_command: f64,
+    /// …and it holds something when it stays at least this much more open than commanded.
+    pub gripper_stall_margin: f64,
+}
+
+impl Default for ContactConfig {
+    fn default() -> Self {
+        ContactConfig {
+            calibration_steps: 20,
+            ar_order: 2,
+            threshold_sigma: 5.0,
+            release_sigma: 3.0,
+            onset_steps: 3,
+            release_steps: 2,
+            window: 30,
+            derivative_half_width: 2,
+            use_recorded_velocity: true,
+            coulomb_velocities: vec![0.01, 0.1],
+            refit_passes: 2,
+            friction_ridge: 0.01,
+            sigma_floor: 1e-3,
+            gripper_evidence: GripperEvidence::Off,
+            gripper_closed_command: 0.01,
+            gripper_stall_margin: 0.005,
+        }
+    }
+}
+
+impl ContactConfig {
+    /// Check every field; errors name the field and the value.
+    pub fn validate(&self) -> Result<(), ContactError> {
+        let bad = |field: &str, value: String, reason: &str| {
+            Err(ContactError::Config {
+                field: format!("contact.{field}"),
+                value,
+                reason: reason.to_string(),
+            })
+        };
+        if self.ar_order == 0 || self.ar_order > 20 {
+            return bad("ar_order", self.ar_order.to_string(), "must be 1..=20");
+        }
+        if self.calibration_steps < 3 * (self.ar_order + 2) {
+            return bad(
+                "calibration_steps",
+                self.calibration_steps.to_string(),
+                "must be at least 3·(ar_order + 2) to fit the models",
+            );
+        }
+        if !(self.threshold_sigma.is_finite() && self.threshold_sigma > 0.0) {
+            return bad(
+                "threshold_sigma",
+                self.threshold_sigma.to_string(),
+                "must be a positive number",
+            );
+        }
+        if !(self.release_sigma.is_finite()
+            && self.release_sigma > 0.0
+            && self.release_sigma <= self.threshold_sigma)
+        {
+            return bad(
+                "release_sigma",
+                self.release_sigma.to_string(),
+                "must be positive and at most threshold_sigma",
+            );
+        }
+        if self.onset_steps == 0 {
+            return bad("onset_steps", "0".into(), "must be at least 1");
+        }
+        if self.release_steps == 0 {
+            return bad("release_steps", "0".into(), "must be at least 1");
+        }
+        if self.window < 5 {
+            return bad(
+                "window",
+                self.window.to_string(),
+                "must be at least 5 steps",
+            );
+        }
+        if self.derivative_half_width == 0 {
+            return bad("derivative_half_width", "0".into(), "must be at least 1");
+        }
+        if self
+            .coulomb_velocities
+            .iter()
+            .any(|e| !(e.is_finite() && *e > 0.0))
+        {
+            return bad(
+                "coulomb_velocities",
+                format!("{:?}", self.coulomb_velocities),
+                "each must be positive (rad/s)",
+            );
+        }
+        if !(self.friction_ridge.is_finite() && self.friction_ridge >= 0.0) {
+            return bad(
+                "friction_ridge",
+                self.friction_ridge.to_string(),
+                "must be ≥ 0",
+            );
+        }
+        if !(self.sigma_floor.is_finite() && self.sigma_floor > 0.0) {
+            return bad(
+                "sigma_floor",
+                self.sigma_floor.to_string(),
+                "must be positive (N·m)",
+            );
+        }
+        if !(self.gripper_closed_command.is_finite()
+            && self.gripper_stall_margin.is_finite()
+            && self.gripper_stall_margin >= 0.0)
+        {
+            return bad(
+                "gripper_stall_margin",
+                self.gripper_stall_margin.to_string(),
+                "gripper thresholds must be finite, margin ≥ 0",
+            );
+        }
+        Ok(())
+    }
+}
+
+/// One arm's recorded signals over an episode (rows are steps; widths are the model's `nq`).
+#[derive(Debug, Clone, Copy)]
+pub struct ArmSignals<'a> {
+    /// Arm name for messages (`left`, `right`).
+    pub arm: &'a str,
+    /// Time stamps, s, increasing.
+    pub time_s: &'a [f64],
+    /// Joint positions.
+    pub position: &'a [Vec<f64>],
+    /// Joint velocities, if recorded.
+    pub velocity: Option<&'a [Vec<f64>]>,
+    /// Joint efforts (measured torques).
+    pub effort: &'a [Vec<f64>],
+    /// Gripper position and command (joint units), if the gripper evidence is used.
+    pub gripper: Option<(&'a [f64], &'a [f64])>,
+}
+
+/// Per-step outcome for one arm.
+#[derive(Debug, Clone, Serialize)]
+pub struct ArmContacts {
+    /// Contact flag per step.
+    pub flags: Vec<bool>,
+    /// Largest normalised innovation per step (the detection statistic).
+    pub statistic: Vec<f64>,
+    /// Contact segments `[first, last]` (inclusive step indices).
+    pub segments: Vec<(usize, usize)>,
+    /// Standard deviation of each monitored joint's innovation on the calibration steps.
+    pub calibration_sigma: Vec<f64>,
+    /// The monitored joints (indices into `q`).
+    pub joints: Vec<usize>,
+}
+
+/// Quadratic least-squares fit over a window around each sample: first and second derivatives
+/// (Savitzky–Golay for non-uniform time stamps).
+pub fn derivatives(time_s: &[f64], x: &[f64], half_width: usize) -> (Vec<f64>, Vec<f64>) {
+    let n = x.len();
+    let mut d1 = vec![0.0; n];
+    let mut d2 = vec![0.0; n];
+    if n < 3 {
+        return (d1, d2);
+    }
+    let h = half_width.max(1);
+    for i in 0..n {
+        // window of 2h+1 samples, shifted inside the series at the ends
+        let lo = i.saturating_sub(h).min(n.saturating_sub(2 * h + 1));
+        let hi = (lo + 2 * h + 1).min(n);
+        let (mut s, mut b) = ([[0.0; 3]; 3], [0.0; 3]);
+        for k in lo..hi {
+            let dt = time_s[k] - time_s[i];
+            let basis = [1.0, dt, 0.5 * dt * dt];
+            for r in 0..3 {
+                for c in 0..3 {
+                    s[r][c] += basis[r] * basis[c];
+                }
+                b[r] += basis[r] * x[k];
+            }
+        }
+        let m = nalgebra::Matrix3::from_fn(|r, c| s[r][c]);
+        if let Some(sol) = m.lu().solve(&Vector3::from(b)) {
+            d1[i] = sol[1];
+            d2[i] = sol[2];
+        }
+    }
+    (d1, d2)
+}
+
+/// Least squares `min |A x − y|² + ridge·|x|²` (normal equations; a tiny ridge is always added so
+/// rank-deficient data still give an answer).
+fn least_squares(a: &DMatrix<f64>, y: &DVector<f64>) -> DVector<f64> {
+    ridge_least_squares(a, y, 0.0)
+}
+
+fn ridge_least_squares(a: &DMatrix<f64>, y: &DVector<f64>, ridge: f64) -> DVector<f64> {
+    let ata = a.transpose() * a;
+    let scale = ata.diagonal().max().max(1e-12);
+    let mut reg = ata + DMatrix::identity(a.ncols(), a.ncols()) * (1e-9 * scale);
+    // no penalty on the last column (the constant term)
+    for i in 0..a.ncols().saturating_sub(1) {
+        reg[(i, i)] += ridge;
+    }
+    let aty = a.transpose() * y;
+    reg.cholesky()
+        .map(|c| c.solve(&aty))
+        .unwrap_or_else(|| DVector::zeros(a.ncols()))
+}
+
+/// Detect contact on one arm. `gravity_in_base` is gravity in the arm's base frame (m/s²); `joints`
+/// are the monitored joints (indices into `q`; usually the arm chain without the gripper).
+pub fn detect_arm(
+    model: &RobotModel,
+    data: &mut RobotData,
+    gravity_in_base: [f64; 3],
+    joints: &[usize],
+    signals: &ArmSignals<'_>,
+    config: &ContactConfig,
+) -> Result<ArmContacts, ContactError> {
+    config.validate()?;
+    let arm = signals.arm.to_string();
+    let steps = signals.time_s.len();
+    let nq = model.nq();
+    check_rows(&arm, "position", signals.position, steps, nq)?;
+    check_rows(&arm, "effort", signals.effort, steps, nq)?;
+    if let Some(v) = signals.velocity {
+        check_rows(&arm, "velocity", v, steps, nq)?;
+    }
+    for (i, w) in signals.time_s.windows(2).enumerate() {
+        if w[1].partial_cmp(&w[0]) != Some(std::cmp::Ordering::Greater) || !w[1].is_finite() {
+            return Err(ContactError::Time { arm, step: i + 1 });
+        }
+    }
+    let p = config.ar_order;
+    let needed = config.calibration_steps.max(3 * (p + 2));
+    if steps < needed + 1 {
+        return Err(ContactError::TooShort {
+            arm,
+            steps,
+            needed: needed + 1,
+            calibration: config.calibration_steps,
+        });
+    }
+    // 1. derivatives and RNEA residual
+    let mut qd = vec![vec![0.0; nq]; steps];
+    let mut qdd = vec![vec![0.0; nq]; steps];
+    for j in 0..nq {
+        let series: Vec<f64> = signals.position.iter().map(|r| r[j]).collect();
+        let (d1, d2) = derivatives(signals.time_s, &series, config.derivative_half_width);
+        let (d1, d2) = match (signals.velocity, config.use_recorded_velocity) {
+            (Some(v), true) => {
+                let vs: Vec<f64> = v.iter().map(|r| r[j]).collect();
+                let (a, _) = derivatives(signals.time_s, &vs, config.derivative_half_width);
+                (vs, a)
+            }
+            _ => (d1, d2),
+        };
+        for t in 0..steps {
+            qd[t][j] = d1[t];
+            qdd[t][j] = d2[t];
+        }
+    }
+    let mut raw = vec![vec![0.0; joints.len()]; steps];
+    let mut tau = vec![0.0; nq];
+    for t in 0..steps {
+        rnea(
+            model,
+            data,
+            &signals.position[t],
+            &qd[t],
+            &qdd[t],
+            gravity_in_base,
+            &mut tau,
+        )
+        .map_err(|source| ContactError::Robot {
+            arm: arm.clone(),
+            source,
+        })?;
+        for (k, &j) in joints.iter().enumerate() {
+            raw[t][k] = signals.effort[t][j] - tau[j];
+        }
+    }
+    let velocity: Vec<Vec<f64>> = (0..steps)
+        .map(|t| joints.iter().map(|&j| qd[t][j]).collect())
+        .collect();
+    // pass 1: models fitted on the calibration steps; later passes: refitted on every step the
+    // previous pass found contact-free (margin of `window/4` steps around contacts), so friction and
+    // AR models see the whole velocity range of the episode
+    let mut free: Vec<bool> = (0..steps).map(|t| t < config.calibration_steps).collect();
+    let mut result = run_pass(config, &raw, &velocity, &free, true);
+    for _ in 0..config.refit_passes {
+        let margin = (config.window / 4).max(config.ar_order);
+        let mut next = vec![true; steps];
+        for (t, &f) in result.flags.iter().enumerate() {
+            if f {
+                for n in next
+                    .iter_mut()
+                    .take((t + margin + 1).min(steps))
+                    .skip(t.saturating_sub(margin))
+                {
+                    *n = false;
+                }
+            }
+        }
+        if next.iter().filter(|f| **f).count() < config.calibration_steps {
+            break;
+        }
+        free = next;
+        result = run_pass(config, &raw, &velocity, &free, true);
+    }
+    let PassResult {
+        mut flags,
+        statistic,
+        sigma: calibration_sigma,
+    } = result;
+    // gripper evidence
+    if let (Some((pos, cmd)), mode) = (signals.gripper, config.gripper_evidence) {
+        if mode != GripperEvidence::Off {
+            if pos.len() != steps || cmd.len() != steps {
+                return Err(ContactError::Length {
+                    arm,
+                    field: "gripper".into(),
+                    got: pos.len().min(cmd.len()),
+                    expected: steps,
+                });
+            }
+            for t in 0..steps {
+                let holding = cmd[t] < config.gripper_closed_command
+                    && pos[t] > cmd[t] + config.gripper_stall_margin;
+                flags[t] = match mode {
+                    GripperEvidence::Or => flags[t] || holding,
+                    GripperEvidence::And => flags[t] && holding,
+                    GripperEvidence::Off => flags[t],
+                };
+            }
+        }
+    }
+    Ok(ArmContacts {
+        segments: segments(&flags),
+        flags,
+        statistic,
+        calibration_sigma,
+        joints: joints.to_vec(),
+    })
+}
+
+/// Weighted ridge least squares (ridge per unit of total weight; none on the last, constant column).
+fn weighted_fit(a: &DMatrix<f64>, y: &DVector<f64>, w: &[f64], ridge: f64) -> DVector<f64> {
+    let total: f64 = w.iter().sum();
+    let mut aw = a.clone();
+    let mut yw = y.clone();
+    for (t, wt) in w.iter().enumerate() {
+        let s = wt.sqrt();
+        aw.row_mut(t).scale_mut(s);
+        yw[t] *= s;
+    }
+    ridge_least_squares(&aw, &yw, ridge * total)
+}
+
+fn median_abs(values: &[f64]) -> f64 {
+    let mut v: Vec<f64> = values.iter().map(|x| x.abs()).collect();
+    v.sort_by(|a, b| a.total_cmp(b));
+    v.get(v.len() / 2).copied().unwrap_or(0.0)
+}
+
+struct PassResult {
+    flags: Vec<bool>,
+    statistic: Vec<f64>,
+    sigma: Vec<f64>,
+}
+
+/// Fit friction and AR models on the steps marked `free`, then run the online detector.
+fn run_pass(
+    config: &ContactConfig,
+    raw: &[Vec<f64>],
+    velocity: &[Vec<f64>],
+    free: &[bool],
+    robust: bool,
+) -> PassResult {
+    let steps = raw.len();
+    let nj = raw.first().map_or(0, |r| r.len());
+    let p = config.ar_order;
+    let free_steps: Vec<usize> = (0..steps).filter(|&t| free[t]).collect();
+    // friction: r ≈ b_v q̇ + Σ b_c,i tanh(q̇/ε_i) + b_0
+    let basis = |v: f64| -> Vec<f64> {
+        let mut b = vec![v];
+        b.extend(config.coulomb_velocities.iter().map(|e| (v / e).tanh()));
+        b.push(1.0);
+        b
+    };
+    let nb = config.coulomb_velocities.len() + 2;
+    let mut residual = vec![vec![0.0; nj]; steps];
+    let designs: Vec<DMatrix<f64>> = (0..nj)
+        .map(|k| DMatrix::from_fn(steps, nb, |t, c| basis(velocity[t][k])[c]))
+        .collect();
+    let targets: Vec<DVector<f64>> = (0..nj)
+        .map(|k| DVector::from_fn(steps, |t, _| raw[t][k]))
+        .collect();
+    let fit_all = |w: &[f64]| -> Vec<DVector<f64>> {
+        (0..nj)
+            .map(|k| weighted_fit(&designs[k], &targets[k], w, config.friction_ridge))
+            .collect()
+    };
+    let residual_of = |coefs: &[DVector<f64>], t: usize, k: usize| {
+        targets[k][t] - (designs[k].row(t) * &coefs[k])[0]
+    };
+    // weighted ridge fit: the free steps with weight 1 first, then (robust pass) every other step with
+    // one Tukey biweight per step, shared by all joints (a contact disturbs every joint at once; a
+    // friction regime one joint), so the fit sees the whole velocity range while contact steps fall
+    // out. The ridge keeps terms the data cannot tell apart (a velocity that never changes sign makes
+    // Coulomb and offset collinear) small.
+    let mut w: Vec<f64> = free.iter().map(|&f| if f { 1.0 } else { 0.0 }).collect();
+    let mut coefs = fit_all(&w);
+    if robust {
+        // graduated: the window shrinks geometrically from one that takes every step to 4.685 σ of the
+        // anchor steps, so steps that only look large under the first, partial model stay in
+        let scales: Vec<f64> = (0..nj)
+            .map(|k| {
+                let anchor: Vec<f64> = free_steps
+                    .iter()
+                    .map(|&t| residual_of(&coefs, t, k))
+                    .collect();
+                (1.4826 * median_abs(&anchor)).max(config.sigma_floor)
+            })
+            .collect();
+        let widest = (0..steps)
+            .map(|t| {
+                (0..nj)
+                    .map(|k| residual_of(&coefs, t, k).abs() / scales[k])
+                    .fold(0.0, f64::max)
+            })
+            .fold(0.0, f64::max)
+            * 2.0;
+        let narrowest = 4.685;
+        let rounds = 12;
+        for i in 0..rounds {
+            let f = i as f64 / (rounds - 1) as f64;
+            let window = (widest.max(narrowest).ln() * (1.0 - f) + narrowest.ln() * f).exp();
+            for t in 0..steps {
+                if !free[t] {
+                    let u = (0..nj)
+                        .map(|k| residual_of(&coefs, t, k).abs() / scales[k])
+                        .fold(0.0, f64::max)
+                        / window;
+                    w[t] = if u < 1.0 { (1.0 - u * u).powi(2) } else { 0.0 };
+                }
+            }
+            coefs = fit_all(&w);
+        }
+    }
+    for t in 0..steps {
+        for k in 0..nj {
+            residual[t][k] = residual_of(&coefs, t, k);
+        }
+    }
+    // AR(p) per joint on rows whose step and its p predecessors are free: r_t = c + Σ a_i r_{t-i}
+    let rows: Vec<usize> = (p..steps)
+        .filter(|&t| (t - p..=t).all(|u| free[u]))
+        .collect();
+    let mut ar = Vec::with_capacity(nj);
+    let mut sigma = Vec::with_capacity(nj);
+    for k in 0..nj {
+        let a = DMatrix::from_fn(rows.len(), p + 1, |r, c| {
+            if c == p {
+                1.0
+            } else {
+                residual[rows[r] - 1 - c][k]
+            }
+        });
+        let y = DVector::from_fn(rows.len(), |r, _| residual[rows[r]][k]);
+        let coef = least_squares(&a, &y);
+        let innovations = &a * &coef - &y;
+        let dof = rows.len().saturating_sub(p + 1).max(1) as f64;
+        sigma.push(
+            (innovations.norm_squared() / dof)
+                .sqrt()
+                .max(config.sigma_floor),
+        );
+        // mean-reverting form r_t − μ = Σ a_i (r_{t−i} − μ), kept stationary (a contact phase runs the
+        // model on its own predictions, which then relax to the contact-free mean μ, not drift away)
+        let mut a_coef: Vec<f64> = (0..p).map(|i| coef[i]).collect();
+        let sum: f64 = a_coef.iter().map(|v| v.abs()).sum();
+        if sum > 0.9 {
+            a_coef.iter_mut().for_each(|v| *v *= 0.9 / sum);
+        }
+        let mean = if rows.is_empty() {
+            0.0
+        } else {
+            rows.iter().map(|&t| residual[t][k]).sum::<f64>() / rows.len() as f64
+        };
+        ar.push((a_coef, mean));
+    }
+    // online detection with a sliding-window σ and hysteresis
+    let mut history: Vec<Vec<f64>> = (0..nj)
+        .map(|k| (0..p).map(|i| residual[p - 1 - i][k]).collect())
+        .collect();
+    let mut windows: Vec<std::collections::VecDeque<f64>> =
+        vec![std::collections::VecDeque::new(); nj];
+    let mut flags = vec![false; steps];
+    let mut statistic = vec![0.0; steps];
+    let mut in_contact = false;
+    let (mut above, mut below) = (0usize, 0usize);
+    let mut predictions = vec![0.0; nj];
+    for t in p..steps {
+        let mut worst = 0.0_f64;
+        for k in 0..nj {
+            let (coef, mean) = &ar[k];
+            let mut pred = *mean;
+            for i in 0..p {
+                pred += coef[i] * (history[k][i] - mean);
+            }
+            predictions[k] = pred;
+            let s = window_sigma(&windows[k], sigma[k], config.sigma_floor);
+            let z = ((residual[t][k] - pred) / s).abs();
+            worst = worst.max(z);
+        }
+        statistic[t] = worst;
+        if !in_contact {
+            above = if worst > config.threshold_sigma {
+                above + 1
+            } else {
+                0
+            };
+            if above >= config.onset_steps {
+                in_contact = true;
+                below = 0;
+                // the steps that led to the onset are contact too
+                for flag in flags
+                    .iter_mut()
+                    .take(t + 1)
+                    .skip(t + 1 - config.onset_steps)
+                {
+                    *flag = true;
+                }
+            }
+        } else {
+            below = if worst < config.release_sigma {
+                below + 1
+            } else {
+                0
+            };
+            if below >= config.release_steps {
+                in_contact = false;
+                above = 0;
+                for flag in flags.iter_mut().take(t).skip(t + 1 - config.release_steps) {
+                    *flag = false;
+                }
+            }
+        }
+        flags[t] = in_contact;
+        // contact-free steps feed the AR model and the σ windows; suspect and contact steps feed it
+        // its own predictions, so a sustained external torque is not absorbed
+        let clean = !in_contact && above == 0;
+        for k in 0..nj {
+            let value = if clean {
+                residual[t][k]
+            } else {
+                predictions[k]
+            };
+            history[k].rotate_right(1);
+            history[k][0] = value;
+            if clean {
+                windows[k].push_back(residual[t][k] - predictions[k]);
+                if windows[k].len() > config.window {
+                    windows[k].pop_front();
+                }
+            }
+        }
+    }
+    PassResult {
+        flags,
+        statistic,
+        sigma,
+    }
+}
+
+fn window_sigma(window: &std::collections::VecDeque<f64>, calibration: f64, floor: f64) -> f64 {
+    if window.len() < 5 {
+        return calibration;
+    }
+    let n = window.len() as f64;
+    let mean = window.iter().sum::<f64>() / n;
+    let var = window.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / (n - 1.0);
+    var.sqrt().max(floor)
+}
+
+/// Contact segments `[first, last]` of a flag sequence.
+pub fn segments(flags: &[bool]) -> Vec<(usize, usize)> {
+    let mut out = Vec::new();
+    let mut start = None;
+    for (t, &f) in flags.iter().enumerate() {
+        match (f, start) {
+            (true, None) => start = Some(t),
+            (false, Some(s)) => {
+                out.push((s, t - 1));
+                start = None;
+            }
+            _ => {}
+        }
+    }
+    if let Some(s) = start {
+        out.push((s, flags.len() - 1));
+    }
+    out
+}
+
+fn check_rows(
+    arm: &str,
+    field: &str,
+    rows: &[Vec<f64>],
+    steps: usize,
+    width: usize,
+) -> Result<(), ContactError> {
+    if rows.len() != steps {
+        return Err(ContactError::Length {
+            arm: arm.to_string(),
+            field: field.to_string(),
+            got: rows.len(),
+            expected: steps,
+        });
+    }
+    for (step, row) in rows.iter().enumerate() {
+        if row.len() != width {
+            return Err(ContactError::Width {
+                arm: arm.to_string(),
+                field: field.to_string(),
+                step,
+                got: row.len(),
+                expected: width,
+            });
+        }
+        if row.iter().any(|v| !v.is_finite()) {
+            return Err(ContactError::NotFinite {
+                arm: arm.to_string(),
+                field: field.to_string(),
+                step,
+            });
+        }
+    }
+    Ok(())
+}
