@@ -15,9 +15,11 @@
 //! |---|---|---|
 //! | [`cli`] | flags (clap), validated run config, subcommands | — |
 //! | [`robot`] | URDF → immutable [`robot::RobotModel`]; [`robot::RobotData`] scratch; FK, Jacobians, IK, RNEA; bimanual rig | render, synth, episode |
+//! | [`render`] | headless wgpu context, skeleton renderer (ropa/openpose/white), 2×2 tiling, overlay, shaded RGB + metric depth, `shaders/*.wgsl` | synth, episode, robot |
 //!
 //! Frame conventions used everywhere: transforms are named `a_from_b` (maps coordinates in frame `b`
 //! to frame `a`), points `p_in_frame`; lengths in metres, angles in radians, quaternions written
 //! `[x, y, z, w]`; cameras use the OpenCV axes (x right, y down, z forward).
 
 pub mod cli;
+pub mod render;
