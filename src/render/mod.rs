@@ -348,7 +348,7 @@ mod tests {
             ..Camera::pinhole(64, 48, [50.0, 60.0, 31.5, 20.0], Isometry3::identity())
         };
         let m = clip_from_camera(&cam);
-        for (x, y, z) in [(0.1, 0.2, 1.0), (-0.3, 0.1, 0.1), (0.0, 0.0, 5.0)] {
+        for (x, y, z) in [(0.1, 0.2, 1.0), (-0.3, 0.1, 0.1), (0.0, 0.0, 4.9)] {
             let c = m * Vector4::new(x, y, z, 1.0);
             let (u, v, _) = cam
                 .project(&Point3::new(x, y, z))
