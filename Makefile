@@ -15,16 +15,17 @@ REQ_HASH := $(shell cat $(REQS) | sha256sum | cut -c1-16)
 ROPA_CACHE ?= $(or $(XDG_CACHE_HOME),$(HOME)/.cache)/ropa
 ROPA_VENV ?= $(ROPA_CACHE)/venv-$(REQ_HASH)
 VENV_OK := $(ROPA_VENV)/.ropa-requirements-ok
-APT_PACKAGES := mesa-vulkan-drivers libvulkan1
+APT_PACKAGES := mesa-vulkan-drivers libvulkan1 libegl1 libegl-mesa0 libgl1-mesa-dri
 CARGO ?= cargo
 export ROPA_VENV
 
-.PHONY: help demo test sysdeps venv build check fmt bench clean-venv
+.PHONY: help demo test sysdeps venv build check fmt bench bench-pyrender clean-venv
 
 help:
 	@echo "make demo   - set up and run ropa on the bundled demo"
 	@echo "make test   - set up and run every test (Rust and Python)"
 	@echo "make bench  - run the criterion benchmarks"
+	@echo "make bench-pyrender - the pyrender baseline for the render bench (own venv)"
 	@echo "virtual environment: $(ROPA_VENV)"
 
 # Debian packages, installed only when missing (root, or sudo when available).
@@ -69,6 +70,18 @@ test: sysdeps venv check
 
 bench: sysdeps venv
 	ROPA_VENV="$(ROPA_VENV)" $(CARGO) bench --locked
+
+# pyrender baseline (benches/pyrender_baseline.py) in its own environment: its pins clash with the
+# test environment's (numpy < 2), see benches/pyrender-requirements.txt.
+PYRENDER_REQ_HASH := $(shell sha256sum benches/pyrender-requirements.txt | cut -c1-16)
+PYRENDER_VENV ?= $(ROPA_CACHE)/venv-pyrender-$(PYRENDER_REQ_HASH)
+bench-pyrender: sysdeps
+	@if [ "$$(cat "$(PYRENDER_VENV)/.ropa-requirements-ok" 2>/dev/null || true)" != "$(PYRENDER_REQ_HASH)" ]; then \
+	  rm -rf "$(PYRENDER_VENV)"; $(PYTHON) -m venv "$(PYRENDER_VENV)"; \
+	  "$(PYRENDER_VENV)/bin/python" -m pip install --quiet -r benches/pyrender-requirements.txt; \
+	  echo "$(PYRENDER_REQ_HASH)" > "$(PYRENDER_VENV)/.ropa-requirements-ok"; \
+	fi
+	PYOPENGL_PLATFORM=egl "$(PYRENDER_VENV)/bin/python" benches/pyrender_baseline.py
 
 demo: sysdeps venv build
 	./scripts/demo.sh
