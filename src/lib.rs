@@ -15,7 +15,10 @@
 //! |---|---|---|
 //! | [`cli`] | flags (clap), validated run config, subcommands | — |
 //! | [`robot`] | URDF → immutable [`robot::RobotModel`]; [`robot::RobotData`] scratch; FK, Jacobians, IK, RNEA; bimanual rig | render, synth, episode |
+//! | [`contact`] | torque residuals (RNEA + friction + AR) and the per-arm contact detector | render, synth |
+//! | [`perturb`] | seeded samplers, contact-state optimisation (clarabel projection, dual annealing), constraint checks, action labels | render, synth |
 //! | [`synth`] | the only pyo3 user: embedded interpreter in the project venv, numpy batches, [`synth::SynthError`] | render, episode |
+//! | [`render`] | headless wgpu context, skeleton renderer (ropa/openpose/white), 2×2 tiling, overlay, shaded RGB + metric depth, `shaders/*.wgsl` | synth, episode, robot |
 //!
 //! Frame conventions used everywhere: transforms are named `a_from_b` (maps coordinates in frame `b`
 //! to frame `a`), points `p_in_frame`; lengths in metres, angles in radians, quaternions written
@@ -24,5 +27,6 @@
 pub mod cli;
 pub mod contact;
 pub mod perturb;
+pub mod render;
 pub mod robot;
 pub mod synth;
