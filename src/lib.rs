@@ -14,6 +14,7 @@
 //! | module | owns | must not import |
 //! |---|---|---|
 //! | [`cli`] | flags (clap), validated run config, subcommands | — |
+//! | [`episode`] | ROS 2 MCAP read/write, CDR messages, typed [`episode::Episode`] with a format version | render, synth |
 //! | [`robot`] | URDF → immutable [`robot::RobotModel`]; [`robot::RobotData`] scratch; FK, Jacobians, IK, RNEA; bimanual rig | render, synth, episode |
 //!
 //! Frame conventions used everywhere: transforms are named `a_from_b` (maps coordinates in frame `b`
@@ -21,3 +22,4 @@
 //! `[x, y, z, w]`; cameras use the OpenCV axes (x right, y down, z forward).
 
 pub mod cli;
+pub mod episode;

@@ -9,6 +9,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+pub mod inspect;
+
 /// Exit code: the job failed.
 pub const EXIT_FAILURE: u8 = 1;
 /// Exit code: bad usage or configuration.
@@ -35,10 +37,12 @@ struct Cli {
 }
 
 #[derive(Debug, Subcommand)]
-enum Command {}
+enum Command {
+    /// Describe an MCAP file: topics, counts, duration, cameras, joints, goal; report damage.
+    Inspect(inspect::InspectArgs),
+}
 
 /// Parse the process arguments, run the subcommand and return the exit code.
-#[allow(unreachable_code, unused_variables)] // no subcommands yet: the robot commands land next
 pub fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
@@ -50,7 +54,9 @@ pub fn main() -> ExitCode {
         }
     };
     init_logging(&cli.log);
-    let result: anyhow::Result<()> = match cli.command {};
+    let result: anyhow::Result<()> = match cli.command {
+        Command::Inspect(args) => inspect::run(&args),
+    };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {

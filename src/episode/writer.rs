@@ -1,0 +1,635 @@
+//! The MCAP writer: ROS 2 messages with rosbag2's schema texts, zstd chunks, message indexes and a
+//! summary, metadata records for the goal and the provenance; written atomically.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use mcap::records::{MessageHeader, Metadata};
+
+use super::msgs::{self, names, CameraInfoMsg, Header, JointStateMsg, TfMessage, Time};
+use super::reader::{META_EPISODE, META_PROVENANCE};
+use super::{
+    ArmState, Episode, EpisodeConfig, EpisodeError, EpisodeMeta, Step, EPISODE_FORMAT_VERSION,
+};
+
+/// How depth is stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DepthEncoding {
+    /// `16UC1` millimetres, rounded; NaN (invalid) as 0; above 65.535 m is an error.
+    #[default]
+    Millimetres16,
+    /// `32FC1` metres, NaN kept.
+    Metres32,
+}
+
+/// Writer options.
+#[derive(Debug, Clone)]
+pub struct WriteOptions {
+    /// Replace an existing output file.
+    pub overwrite: bool,
+    /// Files the output must not replace (the episode's inputs); compared canonicalised.
+    pub inputs: Vec<PathBuf>,
+    /// Target uncompressed chunk size in bytes.
+    pub chunk_size: u64,
+    /// zstd level (0: the library default, 3).
+    pub compression_level: u32,
+    /// Depth encoding.
+    pub depth: DepthEncoding,
+}
+
+impl Default for WriteOptions {
+    fn default() -> Self {
+        Self {
+            overwrite: false,
+            inputs: Vec::new(),
+            chunk_size: 8 << 20,
+            compression_level: 0,
+            depth: DepthEncoding::Millimetres16,
+        }
+    }
+}
+
+/// What was written.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct WriteReport {
+    /// The final path.
+    pub path: PathBuf,
+    /// Steps written.
+    pub steps: usize,
+    /// Messages written.
+    pub messages: u64,
+    /// File size in bytes.
+    pub bytes: u64,
+}
+
+struct Channels {
+    joints: [u16; 2],
+    joints_shared: bool,
+    action: [u16; 2],
+    action_shared: bool,
+    image: Vec<u16>,
+    depth: Vec<u16>,
+    info: Vec<u16>,
+    tf: u16,
+    goal: u16,
+}
+
+/// Writes one episode to `path` through a temporary file beside it.
+pub struct EpisodeWriter {
+    path: PathBuf,
+    tmp: PathBuf,
+    writer: Option<mcap::Writer<BufWriter<File>>>,
+    config: EpisodeConfig,
+    meta: EpisodeMeta,
+    options: WriteOptions,
+    channels: Channels,
+    sequence: HashMap<u16, u32>,
+    steps: usize,
+    messages: u64,
+    buf: Vec<u8>,
+}
+
+impl std::fmt::Debug for EpisodeWriter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("EpisodeWriter")
+            .field("path", &self.path)
+            .field("tmp", &self.tmp)
+            .field("steps", &self.steps)
+            .finish()
+    }
+}
+
+/// Write a whole episode.
+pub fn write_episode(
+    path: &Path,
+    config: &EpisodeConfig,
+    episode: &Episode,
+    options: &WriteOptions,
+) -> Result<WriteReport, EpisodeError> {
+    let mut w = EpisodeWriter::create(path, config, &episode.meta, options)?;
+    for step in &episode.steps {
+        w.write_step(step)?;
+    }
+    w.finish()
+}
+
+fn canonical_target(path: &Path) -> Result<PathBuf, EpisodeError> {
+    if let Ok(p) = path.canonicalize() {
+        return Ok(p);
+    }
+    let io = |source| EpisodeError::Io {
+        file: path.to_owned(),
+        what: "cannot resolve the output directory".into(),
+        source,
+    };
+    let parent = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_owned(),
+        _ => PathBuf::from("."),
+    };
+    let name = path.file_name().ok_or_else(|| EpisodeError::Refused {
+        file: path.to_owned(),
+        what: "output path has no file name".into(),
+    })?;
+    Ok(parent.canonicalize().map_err(io)?.join(name))
+}
+
+static TMP_COUNTER: AtomicU64 = AtomicU64::new(0);
+
+impl EpisodeWriter {
+    /// Start writing to `path` (a temporary file beside it until [`EpisodeWriter::finish`]).
+    /// Topics come from `config`; `meta` gives the cameras, arms, goal and provenance.
+    pub fn create(
+        path: &Path,
+        config: &EpisodeConfig,
+        meta: &EpisodeMeta,
+        options: &WriteOptions,
+    ) -> Result<Self, EpisodeError> {
+        config.validate()?;
+        let refused = |what: String| EpisodeError::Refused {
+            file: path.to_owned(),
+            what,
+        };
+        if meta.cameras.len() != config.cameras.len() {
+            return Err(refused(format!(
+                "episode has {} cameras, the config {}",
+                meta.cameras.len(),
+                config.cameras.len()
+            )));
+        }
+        let target = canonical_target(path)?;
+        for input in options.inputs.iter().chain(meta.source.iter()) {
+            if input.canonicalize().is_ok_and(|i| i == target) {
+                return Err(refused(format!(
+                    "refusing to overwrite the input {}",
+                    input.display()
+                )));
+            }
+        }
+        if !options.overwrite && target.exists() {
+            return Err(refused(
+                "output exists (pass overwrite to replace it)".into(),
+            ));
+        }
+        let dir = target.parent().map(Path::to_owned).unwrap_or_default();
+        let name = target
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let tmp = dir.join(format!(
+            ".{name}.tmp-{}-{}",
+            std::process::id(),
+            TMP_COUNTER.fetch_add(1, Ordering::Relaxed)
+        ));
+        let file = File::options()
+            .write(true)
+            .create_new(true)
+            .open(&tmp)
+            .map_err(|source| EpisodeError::Io {
+                file: tmp.clone(),
+                what: "cannot create the temporary output".into(),
+                source,
+            })?;
+        let mut this = Self {
+            path: target,
+            tmp,
+            writer: None,
+            config: config.clone(),
+            meta: meta.clone(),
+            options: options.clone(),
+            channels: Channels {
+                joints: [0; 2],
+                joints_shared: false,
+                action: [0; 2],
+                action_shared: false,
+                image: Vec::new(),
+                depth: Vec::new(),
+                info: Vec::new(),
+                tf: 0,
+                goal: 0,
+            },
+            sequence: HashMap::new(),
+            steps: 0,
+            messages: 0,
+            buf: Vec::new(),
+        };
+        // from here on, Drop removes the temporary file on any error
+        let opts = mcap::WriteOptions::new()
+            .profile("ros2")
+            .library(format!("ropa {}", env!("CARGO_PKG_VERSION")))
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_level(options.compression_level)
+            .chunk_size(Some(options.chunk_size));
+        let writer = opts
+            .create(BufWriter::with_capacity(1 << 20, file))
+            .map_err(|e| this.mcap_error(e))?;
+        this.writer = Some(writer);
+        this.setup()?;
+        Ok(this)
+    }
+
+    fn mcap_error(&self, e: mcap::McapError) -> EpisodeError {
+        EpisodeError::Mcap {
+            file: self.tmp.clone(),
+            what: format!("writing: {e}"),
+        }
+    }
+
+    fn setup(&mut self) -> Result<(), EpisodeError> {
+        let mut schema_ids = HashMap::new();
+        let mut channel = |this: &mut Self, topic: &str, ty: &str| -> Result<u16, EpisodeError> {
+            let w = this.writer.as_mut().ok_or_else(|| EpisodeError::Refused {
+                file: this.path.clone(),
+                what: "writer already finished".into(),
+            })?;
+            let schema = match schema_ids.get(ty) {
+                Some(&id) => id,
+                None => {
+                    let text = msgs::schema_text(ty).unwrap_or_default();
+                    let id = w.add_schema(ty, "ros2msg", text.as_bytes()).map_err(|e| {
+                        EpisodeError::Mcap {
+                            file: this.tmp.clone(),
+                            what: format!("writing: {e}"),
+                        }
+                    })?;
+                    schema_ids.insert(ty.to_owned(), id);
+                    id
+                }
+            };
+            w.add_channel(schema, topic, "cdr", &BTreeMap::new())
+                .map_err(|e| EpisodeError::Mcap {
+                    file: this.tmp.clone(),
+                    what: format!("writing: {e}"),
+                })
+        };
+        let t = self.config.topics.clone();
+        let js = channel(self, &t.left_joint_states, names::JOINT_STATE)?;
+        self.channels.joints_shared = t.left_joint_states == t.right_joint_states;
+        self.channels.joints = [
+            js,
+            if self.channels.joints_shared {
+                js
+            } else {
+                channel(self, &t.right_joint_states, names::JOINT_STATE)?
+            },
+        ];
+        let act = channel(self, &t.left_action, names::JOINT_STATE)?;
+        self.channels.action_shared = t.left_action == t.right_action;
+        self.channels.action = [
+            act,
+            if self.channels.action_shared {
+                act
+            } else {
+                channel(self, &t.right_action, names::JOINT_STATE)?
+            },
+        ];
+        for cam in self.config.cameras.clone() {
+            let id = channel(self, &cam.image, names::IMAGE)?;
+            self.channels.image.push(id);
+            let id = channel(self, &cam.depth, names::IMAGE)?;
+            self.channels.depth.push(id);
+            let id = channel(self, &cam.camera_info, names::CAMERA_INFO)?;
+            self.channels.info.push(id);
+        }
+        self.channels.tf = channel(self, &t.tf_static, names::TF_MESSAGE)?;
+        self.channels.goal = channel(self, &t.goal, names::STRING)?;
+
+        let mut episode = BTreeMap::new();
+        episode.insert(
+            "format_version".to_owned(),
+            EPISODE_FORMAT_VERSION.to_string(),
+        );
+        if let Some(goal) = &self.meta.language_goal {
+            episode.insert("language_goal".to_owned(), goal.clone());
+        }
+        episode.insert(
+            "writer".to_owned(),
+            format!("ropa {}", env!("CARGO_PKG_VERSION")),
+        );
+        let mut provenance = self.meta.provenance.clone();
+        provenance
+            .entry("ropa_version".to_owned())
+            .or_insert_with(|| env!("CARGO_PKG_VERSION").to_owned());
+        for (name, metadata) in [(META_EPISODE, episode), (META_PROVENANCE, provenance)] {
+            let record = Metadata {
+                name: name.to_owned(),
+                metadata,
+            };
+            let result = self
+                .writer
+                .as_mut()
+                .map(|w| w.write_metadata(&record))
+                .transpose();
+            result.map_err(|e| self.mcap_error(e))?;
+        }
+        Ok(())
+    }
+
+    fn write(&mut self, channel: u16, time: u64, data: &[u8]) -> Result<(), EpisodeError> {
+        let seq = self.sequence.entry(channel).or_insert(0);
+        *seq = seq.wrapping_add(1);
+        let header = MessageHeader {
+            channel_id: channel,
+            sequence: *seq,
+            log_time: time,
+            publish_time: time,
+        };
+        let result = match self.writer.as_mut() {
+            Some(w) => w.write_to_known_channel(&header, data),
+            None => Ok(()),
+        };
+        result.map_err(|e| self.mcap_error(e))?;
+        self.messages += 1;
+        Ok(())
+    }
+
+    fn bad_step(&self, what: String) -> EpisodeError {
+        EpisodeError::BadStep {
+            file: self.path.clone(),
+            step: self.steps,
+            what,
+        }
+    }
+
+    fn check_arm(&self, arm: &ArmState, a: usize) -> Result<(), EpisodeError> {
+        let n = self.meta.arms[a].joints.len();
+        let side = if a == 0 { "left" } else { "right" };
+        let ok = arm.positions.len() == n
+            && arm.action.joint_positions.len() == n
+            && (arm.velocities.is_empty() || arm.velocities.len() == n)
+            && (arm.efforts.is_empty() || arm.efforts.len() == n);
+        if !ok {
+            return Err(self.bad_step(format!(
+                "{side} arm: {n} joints but {} positions, {} velocities, {} efforts, {} action targets",
+                arm.positions.len(),
+                arm.velocities.len(),
+                arm.efforts.len(),
+                arm.action.joint_positions.len()
+            )));
+        }
+        Ok(())
+    }
+
+    fn joint_msg(&self, time: u64, arms: &[usize]) -> JointStateMsg {
+        let mut m = JointStateMsg {
+            header: Header {
+                stamp: Time::from_ns(time),
+                frame_id: String::new(),
+            },
+            ..Default::default()
+        };
+        let _ = time;
+        for &a in arms {
+            let info = &self.meta.arms[a];
+            m.name.extend(info.joints.iter().cloned());
+            m.name.push(info.gripper_joint.clone());
+        }
+        m
+    }
+
+    /// Append one step (its time must not go backwards).
+    pub fn write_step(&mut self, step: &Step) -> Result<(), EpisodeError> {
+        self.check_arm(&step.left, 0)?;
+        self.check_arm(&step.right, 1)?;
+        if step.cameras.len() != self.meta.cameras.len() {
+            return Err(self.bad_step(format!(
+                "{} camera frames for {} cameras",
+                step.cameras.len(),
+                self.meta.cameras.len()
+            )));
+        }
+        let t = step.time_ns;
+        if self.steps == 0 {
+            self.write_static(t)?;
+        }
+        let arms = [&step.left, &step.right];
+        // joint states
+        let groups: Vec<Vec<usize>> = if self.channels.joints_shared {
+            vec![vec![0, 1]]
+        } else {
+            vec![vec![0], vec![1]]
+        };
+        for g in &groups {
+            let mut m = self.joint_msg(t, g);
+            let all_vel = g.iter().all(|&a| !arms[a].velocities.is_empty());
+            let all_eff = g.iter().all(|&a| !arms[a].efforts.is_empty());
+            for &a in g {
+                let arm = arms[a];
+                m.position.extend_from_slice(&arm.positions);
+                m.position.push(arm.gripper_position);
+                if all_vel {
+                    m.velocity.extend_from_slice(&arm.velocities);
+                    m.velocity.push(0.0);
+                }
+                if all_eff {
+                    m.effort.extend_from_slice(&arm.efforts);
+                    m.effort.push(0.0);
+                }
+            }
+            let data = m.encode();
+            self.write(self.channels.joints[g[0]], t, &data)?;
+        }
+        let groups: Vec<Vec<usize>> = if self.channels.action_shared {
+            vec![vec![0, 1]]
+        } else {
+            vec![vec![0], vec![1]]
+        };
+        for g in &groups {
+            let mut m = self.joint_msg(t, g);
+            for &a in g {
+                m.position
+                    .extend_from_slice(&arms[a].action.joint_positions);
+                m.position.push(arms[a].action.gripper);
+            }
+            let data = m.encode();
+            self.write(self.channels.action[g[0]], t, &data)?;
+        }
+        for c in 0..step.cameras.len() {
+            self.write_camera(step, c)?;
+        }
+        self.steps += 1;
+        Ok(())
+    }
+
+    fn write_static(&mut self, t: u64) -> Result<(), EpisodeError> {
+        let tf = TfMessage {
+            transforms: self
+                .meta
+                .cameras
+                .iter()
+                .map(|c| {
+                    let p = c.world_from_camera.translation.vector;
+                    let q = c.world_from_camera.rotation.coords; // [x, y, z, w]
+                    msgs::TransformStampedMsg {
+                        header: Header {
+                            stamp: Time::from_ns(t),
+                            frame_id: self.config.world_frame.clone(),
+                        },
+                        child_frame_id: c.frame_id.clone(),
+                        translation: [p.x, p.y, p.z],
+                        rotation: [q.x, q.y, q.z, q.w],
+                    }
+                })
+                .collect(),
+        };
+        let data = tf.encode();
+        self.write(self.channels.tf, t, &data)?;
+        if let Some(goal) = self.meta.language_goal.clone() {
+            let data = msgs::encode_string(&goal);
+            self.write(self.channels.goal, t, &data)?;
+        }
+        Ok(())
+    }
+
+    fn write_camera(&mut self, step: &Step, c: usize) -> Result<(), EpisodeError> {
+        let t = step.time_ns;
+        let cam = self.meta.cameras[c].clone();
+        let frame = &step.cameras[c];
+        let (w, h) = (cam.width, cam.height);
+        let n = w as usize * h as usize;
+        if (frame.rgb.width, frame.rgb.height) != (w, h) || frame.rgb.data.len() != n * 3 {
+            return Err(self.bad_step(format!(
+                "camera {}: rgb is {}x{} with {} bytes, camera is {w}x{h}",
+                cam.name,
+                frame.rgb.width,
+                frame.rgb.height,
+                frame.rgb.data.len()
+            )));
+        }
+        if (frame.depth.width, frame.depth.height) != (w, h) || frame.depth.metres.len() != n {
+            return Err(self.bad_step(format!(
+                "camera {}: depth is {}x{} with {} values, camera is {w}x{h}",
+                cam.name,
+                frame.depth.width,
+                frame.depth.height,
+                frame.depth.metres.len()
+            )));
+        }
+        let header = Header {
+            stamp: Time::from_ns(t),
+            frame_id: cam.frame_id.clone(),
+        };
+        let info = CameraInfoMsg {
+            header: header.clone(),
+            height: h,
+            width: w,
+            distortion_model: cam.distortion_model.clone(),
+            d: cam.distortion.clone(),
+            k: [cam.fx, 0.0, cam.cx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 1.0],
+            r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            p: [
+                cam.fx, 0.0, cam.cx, 0.0, 0.0, cam.fy, cam.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
+            ],
+            ..Default::default()
+        };
+        let (image_ch, depth_ch, info_ch) = (
+            self.channels.image[c],
+            self.channels.depth[c],
+            self.channels.info[c],
+        );
+        let buf = std::mem::take(&mut self.buf);
+        let data = msgs::encode_image(buf, &header, h, w, "rgb8", w * 3, |d| {
+            d.copy_from_slice(&frame.rgb.data)
+        });
+        self.write(image_ch, t, &data)?;
+        let data = match self.options.depth {
+            DepthEncoding::Millimetres16 => {
+                if let Some(v) = frame
+                    .depth
+                    .metres
+                    .iter()
+                    .find(|v| !v.is_nan() && !(0.0..=65.535).contains(*v))
+                {
+                    return Err(self.bad_step(format!(
+                        "camera {}: depth {v} m does not fit 16UC1 millimetres",
+                        cam.name
+                    )));
+                }
+                msgs::encode_image(data, &header, h, w, "16UC1", w * 2, |d| {
+                    for (o, m) in d.chunks_exact_mut(2).zip(&frame.depth.metres) {
+                        let mm = if m.is_nan() {
+                            0
+                        } else {
+                            (m * 1000.0).round() as u16
+                        };
+                        o.copy_from_slice(&mm.to_le_bytes());
+                    }
+                })
+            }
+            DepthEncoding::Metres32 => {
+                msgs::encode_image(data, &header, h, w, "32FC1", w * 4, |d| {
+                    for (o, m) in d.chunks_exact_mut(4).zip(&frame.depth.metres) {
+                        o.copy_from_slice(&m.to_le_bytes());
+                    }
+                })
+            }
+        };
+        self.write(depth_ch, t, &data)?;
+        self.buf = data;
+        let data = info.encode();
+        self.write(info_ch, t, &data)
+    }
+
+    /// Finish the file: summary, fsync, then rename to the final name (or, without `overwrite`,
+    /// link it there, which fails if the name was taken meanwhile).
+    pub fn finish(mut self) -> Result<WriteReport, EpisodeError> {
+        let Some(mut writer) = self.writer.take() else {
+            return Err(EpisodeError::Refused {
+                file: self.path.clone(),
+                what: "writer already finished".into(),
+            });
+        };
+        writer.finish().map_err(|e| self.mcap_error(e))?;
+        let buffered = writer.into_inner();
+        let file = buffered.into_inner().map_err(|e| EpisodeError::Io {
+            file: self.tmp.clone(),
+            what: "cannot flush".into(),
+            source: e.into_error(),
+        })?;
+        let io = |what: &str, source| EpisodeError::Io {
+            file: self.tmp.clone(),
+            what: what.into(),
+            source,
+        };
+        file.sync_all().map_err(|e| io("cannot fsync", e))?;
+        let bytes = file.metadata().map_err(|e| io("cannot stat", e))?.len();
+        drop(file);
+        if self.options.overwrite {
+            std::fs::rename(&self.tmp, &self.path)
+                .map_err(|e| io("cannot rename into place", e))?;
+        } else {
+            std::fs::hard_link(&self.tmp, &self.path).map_err(|source| EpisodeError::Io {
+                file: self.path.clone(),
+                what: "cannot create the output (does it exist now?)".into(),
+                source,
+            })?;
+            std::fs::remove_file(&self.tmp).map_err(|e| io("cannot remove", e))?;
+        }
+        if let Some(dir) = self.path.parent() {
+            if let Ok(d) = File::open(dir) {
+                let _ = d.sync_all();
+            }
+        }
+        Ok(WriteReport {
+            path: self.path.clone(),
+            steps: self.steps,
+            messages: self.messages,
+            bytes,
+        })
+    }
+}
+
+impl Drop for EpisodeWriter {
+    fn drop(&mut self) {
+        // not finished: drop the mcap writer first (it finalises what it has), then delete the
+        // temporary file so no half-written output remains
+        if let Some(w) = self.writer.take() {
+            drop(w);
+        }
+        if self.tmp.exists() {
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+    }
+}
