@@ -9,6 +9,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+pub mod copy;
 pub mod inspect;
 
 /// Exit code: the job failed.
@@ -40,6 +41,9 @@ struct Cli {
 enum Command {
     /// Describe an MCAP file: topics, counts, duration, cameras, joints, goal; report damage.
     Inspect(inspect::InspectArgs),
+    /// Read an episode and write it back with ropa's writer (interop tests, debugging).
+    #[command(hide = true)]
+    EpisodeCopy(copy::CopyArgs),
 }
 
 /// Parse the process arguments, run the subcommand and return the exit code.
@@ -56,6 +60,7 @@ pub fn main() -> ExitCode {
     init_logging(&cli.log);
     let result: anyhow::Result<()> = match cli.command {
         Command::Inspect(args) => inspect::run(&args),
+        Command::EpisodeCopy(args) => copy::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
