@@ -14,6 +14,7 @@
 //! | module | owns | must not import |
 //! |---|---|---|
 //! | [`cli`] | flags (clap), validated run config, subcommands | — |
+//! | [`episode`] | ROS 2 MCAP read/write, CDR messages, typed [`episode::Episode`] with a format version | render, synth |
 //! | [`robot`] | URDF → immutable [`robot::RobotModel`]; [`robot::RobotData`] scratch; FK, Jacobians, IK, RNEA; bimanual rig | render, synth, episode |
 //! | [`contact`] | torque residuals (RNEA + friction + AR) and the per-arm contact detector | render, synth |
 //! | [`perturb`] | seeded samplers, contact-state optimisation (clarabel projection, dual annealing), constraint checks, action labels | render, synth |
@@ -26,6 +27,7 @@
 
 pub mod cli;
 pub mod contact;
+pub mod episode;
 pub mod perturb;
 pub mod render;
 pub mod robot;

@@ -9,6 +9,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+pub mod copy;
+pub mod inspect;
 pub mod robot;
 pub mod train;
 
@@ -44,6 +46,11 @@ enum Command {
     Robot(robot::RobotCommand),
     /// Train the pose-conditioned ControlNet (or the concat UNet) from a TOML config.
     TrainControlnet(train::TrainArgs),
+    /// Describe an MCAP file: topics, counts, duration, cameras, joints, goal; report damage.
+    Inspect(inspect::InspectArgs),
+    /// Read an episode and write it back with ropa's writer (interop tests, debugging).
+    #[command(hide = true)]
+    EpisodeCopy(copy::CopyArgs),
 }
 
 /// Parse the process arguments, run the subcommand and return the exit code.
@@ -61,6 +68,8 @@ pub fn main() -> ExitCode {
     let result: anyhow::Result<()> = match cli.command {
         Command::Robot(cmd) => robot::run(cmd),
         Command::TrainControlnet(args) => train::run(&args),
+        Command::Inspect(args) => inspect::run(&args),
+        Command::EpisodeCopy(args) => copy::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
