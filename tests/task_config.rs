@@ -1,0 +1,52 @@
+//! The task config: the demo config loads and maps episode joints onto model joints; bad fields are
+//! errors naming the file and the field.
+
+// Test crate: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::path::Path;
+
+use ropa::cli::config::Task;
+
+#[test]
+fn demo_config_loads() {
+    let task =
+        Task::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/demo.toml")).unwrap();
+    assert_eq!(task.episode_to_q[0], (0..7).collect::<Vec<_>>());
+    assert_eq!(task.file.perturb.every_k, 8);
+}
+
+#[test]
+fn bad_fields_are_named() {
+    let dir = std::env::temp_dir().join(format!("ropa-task-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let base =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/demo.toml"))
+            .unwrap()
+            .replace(
+                "../assets",
+                &format!("{}/assets", env!("CARGO_MANIFEST_DIR")),
+            );
+    for (extra, needle) in [
+        (
+            "\n[perturb]\ntranslation_max_m = 5.0\n",
+            "perturb.translation_max_m",
+        ),
+        ("\n[contact]\nar_order = 0\n", "contact.ar_order"),
+        ("\n[perturb]\nbogus = 1\n", "bogus"),
+    ] {
+        let path = dir.join("task.toml");
+        std::fs::write(&path, format!("{base}{extra}")).unwrap();
+        let err = format!("{:#}", Task::load(&path).unwrap_err());
+        assert!(err.contains(needle) && err.contains("task.toml"), "{err}");
+    }
+    let path = dir.join("task2.toml");
+    std::fs::write(
+        &path,
+        base.replace("right_robotiq_opening_joint", "right_nope"),
+    )
+    .unwrap();
+    let err = format!("{:#}", Task::load(&path).unwrap_err());
+    assert!(err.contains("right_nope"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
