@@ -53,6 +53,18 @@ pub(crate) fn update_body(model: &RobotModel, data: &mut RobotData, q: &[f64], j
     };
 }
 
+/// Update only `base_from_body` of joint `j` (the FK path: no per-joint scratch besides the pose).
+#[inline]
+fn update_body_pose(model: &RobotModel, data: &mut RobotData, q: &[f64], j: usize) {
+    let joint = &model.joints[j];
+    let mut pose = match joint.parent {
+        Some(p) => data.base_from_body[p] * joint.parent_from_joint,
+        None => joint.parent_from_joint,
+    };
+    apply_motion(&mut pose, joint, joint_value(joint, q));
+    data.base_from_body[j] = pose;
+}
+
 /// Forward kinematics of every frame: fills [`RobotData::frame_poses`] with `base_from_frame`.
 pub fn forward_kinematics(
     model: &RobotModel,
@@ -66,7 +78,7 @@ pub fn forward_kinematics(
 
 pub(crate) fn fk_all_unchecked(model: &RobotModel, data: &mut RobotData, q: &[f64]) {
     for j in 0..model.joints.len() {
-        update_body(model, data, q, j);
+        update_body_pose(model, data, q, j);
     }
     for (i, frame) in model.frames.iter().enumerate() {
         data.base_from_frame[i] = match frame.body {
@@ -110,7 +122,7 @@ pub(crate) fn frame_pose_unchecked(
     match f.body {
         Some(body) => {
             for &j in &model.ancestors[body] {
-                update_body(model, data, q, j);
+                update_body_pose(model, data, q, j);
             }
             data.base_from_body[body] * f.body_from_frame
         }
