@@ -22,13 +22,14 @@ export ROPA_VENV
 # --enable-shared, so libpython3.11.so exists; build.rs sets an rpath to it).
 export PYO3_PYTHON := $(ROPA_VENV)/bin/python
 
-.PHONY: help demo test sysdeps venv build check fmt bench bench-pyrender clean-venv
+.PHONY: help demo test sysdeps venv build check fmt bench bench-pyrender bench-perturb-baseline clean-venv
 
 help:
 	@echo "make demo   - set up and run ropa on the bundled demo"
 	@echo "make test   - set up and run every test (Rust and Python)"
 	@echo "make bench  - run the criterion benchmarks"
 	@echo "make bench-pyrender - the pyrender baseline for the render bench (own venv)"
+	@echo "make bench-perturb-baseline - the D-CODA-style scipy + roboticstoolbox baseline for the perturb bench (own venv)"
 	@echo "virtual environment: $(ROPA_VENV)"
 
 # Debian packages, installed only when missing (root, or sudo when available).
@@ -85,6 +86,18 @@ bench-pyrender: sysdeps
 	  echo "$(PYRENDER_REQ_HASH)" > "$(PYRENDER_VENV)/.ropa-requirements-ok"; \
 	fi
 	PYOPENGL_PLATFORM=egl "$(PYRENDER_VENV)/bin/python" benches/pyrender_baseline.py
+
+# D-CODA-style contact-state baseline (benches/perturb_baseline.py: scipy dual_annealing +
+# roboticstoolbox IK) in its own environment, built like the pyrender one from its pinned file.
+PERTURB_REQ_HASH := $(shell sha256sum benches/perturb-requirements.txt | cut -c1-16)
+PERTURB_VENV ?= $(ROPA_CACHE)/venv-perturb-$(PERTURB_REQ_HASH)
+bench-perturb-baseline:
+	@if [ "$$(cat "$(PERTURB_VENV)/.ropa-requirements-ok" 2>/dev/null || true)" != "$(PERTURB_REQ_HASH)" ]; then \
+	  rm -rf "$(PERTURB_VENV)"; $(PYTHON) -m venv "$(PERTURB_VENV)"; \
+	  "$(PERTURB_VENV)/bin/python" -m pip install --quiet -r benches/perturb-requirements.txt; \
+	  echo "$(PERTURB_REQ_HASH)" > "$(PERTURB_VENV)/.ropa-requirements-ok"; \
+	fi
+	"$(PERTURB_VENV)/bin/python" benches/perturb_baseline.py
 
 demo: sysdeps venv build
 	./scripts/demo.sh
