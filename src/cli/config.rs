@@ -11,6 +11,7 @@
 //! [episode] …                 # topics, joint names, cameras: see episode::config
 //! [contact] …                 # detector settings: see contact::ContactConfig
 //! [perturb] …                 # perturbation settings: see perturb::PerturbConfig
+//! [skeleton] …                # skeleton image settings: see pose::SkeletonConfig
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -21,6 +22,7 @@ use super::UsageError;
 use crate::contact::ContactConfig;
 use crate::episode::EpisodeConfig;
 use crate::perturb::PerturbConfig;
+use crate::pose::SkeletonConfig;
 use crate::robot::rig::{Rig, RigConfig, Side};
 
 /// `[dataset]`: where the episodes are.
@@ -43,6 +45,8 @@ pub struct TaskFile {
     pub contact: ContactConfig,
     #[serde(default)]
     pub perturb: PerturbConfig,
+    #[serde(default)]
+    pub skeleton: SkeletonConfig,
 }
 
 /// A validated task.
@@ -73,6 +77,25 @@ impl Task {
         file.episode.validate().map_err(|e| bad(e.to_string()))?;
         file.contact.validate().map_err(|e| bad(e.to_string()))?;
         file.perturb.validate().map_err(|e| bad(e.to_string()))?;
+        file.skeleton.validate().map_err(|e| bad(e.to_string()))?;
+        if let Some(name) = file
+            .skeleton
+            .tile_order
+            .iter()
+            .find(|n| !file.episode.cameras.iter().any(|c| &c.name == *n))
+        {
+            return Err(bad(format!(
+                "skeleton.tile_order = {:?}: camera {name:?} is not in [[episode.cameras]] (known: {})",
+                file.skeleton.tile_order,
+                file.episode
+                    .cameras
+                    .iter()
+                    .map(|c| c.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ))
+            .into());
+        }
         let rig = Rig::from_config(&file.rig, path).map_err(|e| UsageError(e.to_string()))?;
         let dir = path.parent().unwrap_or(Path::new("."));
         let dataset = file.dataset.as_ref().map(|d| {

@@ -10,8 +10,10 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 pub mod config;
+pub mod contacts;
 pub mod copy;
 pub mod inspect;
+pub mod render_skeleton;
 pub mod robot;
 pub mod train;
 
@@ -49,6 +51,10 @@ enum Command {
     TrainControlnet(train::TrainArgs),
     /// Describe an MCAP file: topics, counts, duration, cameras, joints, goal; report damage.
     Inspect(inspect::InspectArgs),
+    /// Render the skeleton of the recorded joint state at one step, at the episode's camera calibration.
+    RenderSkeleton(render_skeleton::RenderSkeletonArgs),
+    /// Per-step contact flags of each arm from joint-torque residuals.
+    Contacts(contacts::ContactsArgs),
     /// Read an episode and write it back with ropa's writer (interop tests, debugging).
     #[command(hide = true)]
     EpisodeCopy(copy::CopyArgs),
@@ -71,6 +77,8 @@ pub fn main() -> ExitCode {
         Command::TrainControlnet(args) => train::run(&args),
         Command::Inspect(args) => inspect::run(&args),
         Command::EpisodeCopy(args) => copy::run(&args),
+        Command::RenderSkeleton(args) => render_skeleton::run(&args),
+        Command::Contacts(args) => contacts::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
