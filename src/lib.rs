@@ -19,6 +19,7 @@
 //! | [`contact`] | torque residuals (RNEA + friction + AR) and the per-arm contact detector | render, synth |
 //! | [`perturb`] | seeded samplers, contact-state optimisation (clarabel projection, dual annealing), constraint checks, action labels | render, synth |
 //! | [`synth`] | the only pyo3 user: embedded interpreter in the project venv, numpy batches, [`synth::SynthError`] | render, episode |
+//! | [`demo`] | `ropa demo-data`: synthetic bimanual episodes with known truth (motion, efforts, RGB-D, scene record), render-truth | synth |
 //! | [`render`] | headless wgpu context, skeleton renderer (ropa/openpose/white), 2×2 tiling, overlay, shaded RGB + metric depth, `shaders/*.wgsl` | synth, episode, robot |
 //!
 //! Frame conventions used everywhere: transforms are named `a_from_b` (maps coordinates in frame `b`
@@ -27,6 +28,7 @@
 
 pub mod cli;
 pub mod contact;
+pub mod demo;
 pub mod episode;
 pub mod perturb;
 pub mod render;

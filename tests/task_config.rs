@@ -27,6 +27,11 @@ fn bad_fields_are_named() {
                 "../assets",
                 &format!("{}/assets", env!("CARGO_MANIFEST_DIR")),
             );
+    // the cases below append their own [perturb] / [contact] tables: drop the demo's [perturb]
+    let base = match base.find("\n[perturb]") {
+        Some(i) => base[..i + 1].to_string(),
+        None => base,
+    };
     for (extra, needle) in [
         (
             "\n[perturb]\ntranslation_max_m = 5.0\n",

@@ -11,6 +11,7 @@ use clap::{Parser, Subcommand};
 
 pub mod config;
 pub mod copy;
+pub mod demo;
 pub mod inspect;
 pub mod robot;
 pub mod train;
@@ -49,6 +50,8 @@ enum Command {
     TrainControlnet(train::TrainArgs),
     /// Describe an MCAP file: topics, counts, duration, cameras, joints, goal; report damage.
     Inspect(inspect::InspectArgs),
+    /// Generate the synthetic demo dataset with ground truth (or `render-truth` at other joints).
+    DemoData(demo::DemoArgs),
     /// Read an episode and write it back with ropa's writer (interop tests, debugging).
     #[command(hide = true)]
     EpisodeCopy(copy::CopyArgs),
@@ -71,6 +74,7 @@ pub fn main() -> ExitCode {
         Command::TrainControlnet(args) => train::run(&args),
         Command::Inspect(args) => inspect::run(&args),
         Command::EpisodeCopy(args) => copy::run(&args),
+        Command::DemoData(args) => demo::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -37,6 +37,7 @@ use std::path::PathBuf;
 
 pub use config::{CameraConfig, ConfigError, EpisodeConfig, OnMissing, TopicsConfig};
 pub use inspect::{inspect_file, CameraSummary, Damage, Inspection, TopicSummary};
+pub use reader::read_metadata;
 pub use reader::{read_episode, EpisodeReader, ReadReport, Steps};
 pub use writer::{write_episode, DepthEncoding, EpisodeWriter, WriteOptions, WriteReport};
 

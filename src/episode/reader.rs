@@ -21,6 +21,38 @@ pub(crate) const META_EPISODE: &str = "ropa.episode";
 /// Metadata record name of the provenance map.
 pub(crate) const META_PROVENANCE: &str = "ropa.provenance";
 
+/// Read the MCAP Metadata record `name` of a file through its summary (`None` when the file has no
+/// such record). The whole file is read into memory: meant for small files such as the demo data.
+pub fn read_metadata(
+    path: &Path,
+    name: &str,
+) -> Result<Option<BTreeMap<String, String>>, EpisodeError> {
+    let bytes = std::fs::read(path).map_err(|source| EpisodeError::Io {
+        file: path.to_owned(),
+        what: "cannot read".into(),
+        source,
+    })?;
+    let mcap_err = |what: String| EpisodeError::Mcap {
+        file: path.to_owned(),
+        what,
+    };
+    let summary = mcap::Summary::read(&bytes)
+        .map_err(|e| mcap_err(format!("cannot read the summary: {e}")))?
+        .ok_or_else(|| mcap_err("the file has no summary".into()))?;
+    for index in &summary.metadata_indexes {
+        if index.name == name {
+            let record = mcap::read::metadata(&bytes, index).map_err(|e| {
+                mcap_err(format!(
+                    "metadata record {name:?} at byte {} is damaged: {e}",
+                    index.offset
+                ))
+            })?;
+            return Ok(Some(record.metadata));
+        }
+    }
+    Ok(None)
+}
+
 /// Counts from planning the steps.
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct ReadReport {

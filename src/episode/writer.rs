@@ -389,6 +389,32 @@ impl EpisodeWriter {
         m
     }
 
+    /// Write an extra MCAP Metadata record (e.g. a scene description) into the file; `name` must
+    /// differ from ropa's own records (`ropa.episode`, `ropa.provenance`).
+    pub fn write_metadata(
+        &mut self,
+        name: &str,
+        metadata: BTreeMap<String, String>,
+    ) -> Result<(), EpisodeError> {
+        if name == META_EPISODE || name == META_PROVENANCE {
+            return Err(EpisodeError::Refused {
+                file: self.path.clone(),
+                what: format!("metadata record name {name:?} is reserved"),
+            });
+        }
+        let record = Metadata {
+            name: name.to_owned(),
+            metadata,
+        };
+        let result = self
+            .writer
+            .as_mut()
+            .map(|w| w.write_metadata(&record))
+            .transpose();
+        result.map_err(|e| self.mcap_error(e))?;
+        Ok(())
+    }
+
     /// Append one step (its time must not go backwards).
     pub fn write_step(&mut self, step: &Step) -> Result<(), EpisodeError> {
         self.check_arm(&step.left, 0)?;

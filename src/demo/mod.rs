@@ -1,0 +1,809 @@
+//! `ropa demo-data`: a synthetic bimanual dataset whose truth is known. Two UR5 + Robotiq 2F-85 arms
+//! facing each other across a table lift a ball or a tray together (approach → grasp → lift → hold →
+//! place → release → retreat), at 10 Hz, with RGB-D from 1 or 4 fixed cameras rendered by the shaded
+//! renderer, and physically derived efforts (see [`motion`]).
+//!
+//! # World and conventions
+//! - World z up, metres; the table top is the plane `z = TABLE_HEIGHT_M` (0.0) and the arm bases stand
+//!   on it at `y = ±0.45` (the rig of `configs/demo.toml`). Poses in the JSON outputs are
+//!   `[x, y, z, qx, qy, qz, qw]`. Cameras use OpenCV axes.
+//! - Step `k` has log time `LOG_TIME_START_NS + k · 100 ms` (fixed, so files are byte-identical for a
+//!   seed).
+//!
+//! # Outputs (per episode `i`, in `DIR`)
+//! - `episode_{i:04}.mcap`: ROS 2 MCAP written by [`crate::episode::EpisodeWriter`] with the topics of
+//!   [`episode_config`], plus the Metadata record [`scene::SCENE_RECORD`] (key `scene`, JSON
+//!   [`scene::SceneDescription`]).
+//! - `episode_{i:04}.truth.json`: `{"contact":{"left":[0,1,…],"right":[…]},"phase":[…],"object_poses":[…]}`.
+//! - once: `ur5.urdf` (the bundled model) and `task.toml` ([`task_toml`]), so that
+//!   `ropa <command> --config DIR/task.toml` runs on the data.
+//!
+//! Imports `robot`, `render` and `episode`; nothing imports it but `cli`.
+
+pub mod motion;
+pub mod scene;
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::episode::{
+    ArmAction, ArmInfo, ArmState, CameraConfig, CameraFrame, DepthImage, EpisodeConfig,
+    EpisodeMeta, EpisodeWriter, RgbImage, Step, WriteOptions,
+};
+use crate::render::RenderContext;
+use crate::robot::rig::{Arm, Rig, Side};
+use crate::robot::{Pose, RobotModel};
+pub use motion::{ArmTrack, Motion, PHASES};
+use scene::{
+    CameraSpec, LightSpec, ObjectShape, ObjectSpec, SceneDescription, StepTruth,
+    SCENE_FORMAT_VERSION,
+};
+
+/// The bundled UR5 + 2F-85 URDF.
+pub const UR5_URDF: &str = include_str!("../../assets/robots/ur5/ur5.urdf");
+/// Table top height (world z), m.
+pub const TABLE_HEIGHT_M: f64 = 0.0;
+/// Log time of step 0, ns.
+pub const LOG_TIME_START_NS: u64 = 1_000_000_000;
+/// The UR5 arm joints (URDF names).
+pub const ARM_JOINTS: [&str; 6] = [
+    "shoulder_pan_joint",
+    "shoulder_lift_joint",
+    "elbow_joint",
+    "wrist_1_joint",
+    "wrist_2_joint",
+    "wrist_3_joint",
+];
+/// The gripper joint (URDF name).
+pub const GRIPPER_JOINT: &str = "robotiq_opening_joint";
+
+/// Errors of the demo generator; each names the episode, step, arm or file at fault.
+#[derive(Debug, thiserror::Error)]
+pub enum DemoError {
+    /// Invalid options.
+    #[error("demo-data option {field} = {value}: {reason}")]
+    Options {
+        /// The option.
+        field: &'static str,
+        /// The value received.
+        value: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The motion cannot be generated or breaks a limit.
+    #[error("episode {episode}, step {step}, {arm} arm: {what}")]
+    Motion {
+        /// Episode index.
+        episode: usize,
+        /// Step.
+        step: usize,
+        /// Arm (`left`, `right`, `both`).
+        arm: &'static str,
+        /// What failed.
+        what: String,
+    },
+    /// The robot model.
+    #[error("robot model: {0}")]
+    Robot(#[from] crate::robot::RobotError),
+    /// Building the scene.
+    #[error("scene: {0}")]
+    Scene(String),
+    /// Rendering.
+    #[error("rendering: {0}")]
+    Render(#[from] crate::render::RenderError),
+    /// Writing or reading an episode.
+    #[error(transparent)]
+    Episode(#[from] crate::episode::EpisodeError),
+    /// File I/O.
+    #[error("{file}: {what}: {source}")]
+    Io {
+        /// The file.
+        file: PathBuf,
+        /// What was being done.
+        what: String,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// A bad scene record or render-truth input.
+    #[error("{file}: {what}")]
+    Input {
+        /// The file.
+        file: PathBuf,
+        /// What is wrong.
+        what: String,
+    },
+}
+
+/// Generator options.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DemoOptions {
+    /// Episodes.
+    pub episodes: usize,
+    /// Steps per episode (≥ 60).
+    pub steps: usize,
+    /// Cameras: 1 (front) or 4 (front, left, right, top).
+    pub cameras: usize,
+    /// Image size (square), px.
+    pub size: u32,
+    /// Seed.
+    pub seed: u64,
+    /// Rate, Hz.
+    pub hz: f64,
+    /// With the object's wrench in the efforts (false: the arms move as if the object were absent).
+    pub with_object: bool,
+    /// Sensor noise on efforts and velocities.
+    pub noise: bool,
+}
+
+impl Default for DemoOptions {
+    fn default() -> Self {
+        Self {
+            episodes: 4,
+            steps: 120,
+            cameras: 1,
+            size: 128,
+            seed: 0,
+            hz: 10.0,
+            with_object: true,
+            noise: true,
+        }
+    }
+}
+
+impl DemoOptions {
+    /// Check every option; the error names it.
+    pub fn validate(&self) -> Result<(), DemoError> {
+        let bad = |field: &'static str, value: String, reason: &str| {
+            Err(DemoError::Options {
+                field,
+                value,
+                reason: reason.into(),
+            })
+        };
+        if self.episodes == 0 {
+            return bad("episodes", self.episodes.to_string(), "must be ≥ 1");
+        }
+        if !(60..=100_000).contains(&self.steps) {
+            return bad(
+                "steps",
+                self.steps.to_string(),
+                "must be in 60..=100000 (shorter episodes break the joint velocity limits)",
+            );
+        }
+        if self.cameras != 1 && self.cameras != 4 {
+            return bad("cameras", self.cameras.to_string(), "must be 1 or 4");
+        }
+        if !(16..=2048).contains(&self.size) {
+            return bad("size", self.size.to_string(), "must be in 16..=2048 px");
+        }
+        if !(self.hz.is_finite() && self.hz > 0.0 && self.hz <= 1000.0) {
+            return bad("hz", self.hz.to_string(), "must be in (0, 1000]");
+        }
+        Ok(())
+    }
+}
+
+/// One generated episode (before rendering).
+#[derive(Debug, Clone)]
+pub struct DemoEpisode {
+    /// Episode index.
+    pub index: usize,
+    /// The motion and its signals.
+    pub motion: Motion,
+    /// The scene (with the per-step truth).
+    pub scene: SceneDescription,
+}
+
+/// The demo rig (the bundled URDF, bases at `y = ±0.45` facing each other), as `configs/demo.toml`.
+pub fn demo_rig() -> Result<Rig, DemoError> {
+    let arm = |side: Side, y: f64, yaw: f64| -> Result<Arm, DemoError> {
+        let model = RobotModel::from_urdf_str(UR5_URDF, Path::new("ur5.urdf"), None, "tcp")?;
+        let prefix = format!("{}_", side.name());
+        let data_joint_names = model
+            .joint_names()
+            .iter()
+            .map(|n| format!("{prefix}{n}"))
+            .collect();
+        let gripper_joint = Some(model.joint_index(GRIPPER_JOINT)?);
+        let tcp = model.tip_frame();
+        Ok(Arm {
+            side,
+            model,
+            world_from_base: crate::robot::pose_from_xyz_rpy([0.0, y, 0.0], [0.0, 0.0, yaw]),
+            tcp,
+            data_joint_names,
+            gripper_joint,
+        })
+    };
+    Ok(Rig {
+        left: arm(Side::Left, 0.45, -std::f64::consts::FRAC_PI_2)?,
+        right: arm(Side::Right, -0.45, std::f64::consts::FRAC_PI_2)?,
+    })
+}
+
+/// Camera names for `count` cameras.
+pub fn camera_names(count: usize) -> Vec<&'static str> {
+    ["front", "left", "right", "top"]
+        .into_iter()
+        .take(count)
+        .collect()
+}
+
+/// The `[episode]` config the writer uses (RealSense-style topics per camera).
+pub fn episode_config(cameras: usize) -> EpisodeConfig {
+    let joints = |side: &str| ARM_JOINTS.iter().map(|j| format!("{side}_{j}")).collect();
+    EpisodeConfig {
+        left_joints: joints("left"),
+        left_gripper_joint: format!("left_{GRIPPER_JOINT}"),
+        right_joints: joints("right"),
+        right_gripper_joint: format!("right_{GRIPPER_JOINT}"),
+        cameras: camera_names(cameras)
+            .into_iter()
+            .map(|name| CameraConfig {
+                name: name.into(),
+                image: format!("/{name}/color/image_raw"),
+                depth: format!("/{name}/aligned_depth_to_color/image_raw"),
+                camera_info: format!("/{name}/color/camera_info"),
+                optical_frame: format!("{name}_color_optical_frame"),
+            })
+            .collect(),
+        ..EpisodeConfig::default()
+    }
+}
+
+/// The task config for the data: `urdf` is the URDF path and `dataset` the dataset path as written
+/// (relative to the config file). `configs/demo.toml` is this text for one camera with
+/// `urdf = "../assets/robots/ur5/ur5.urdf"`, `dataset = "../out/demo"`.
+pub fn task_toml(urdf: &str, dataset: &str, cameras: usize) -> String {
+    let mut s = String::new();
+    s.push_str(
+        "# ropa task config for the bundled demo (`ropa demo-data`): two UR5 arms with Robotiq 2F-85\n\
+         # grippers facing each other across a table. Paths are relative to this file.\n\n",
+    );
+    s.push_str(&format!("[dataset]\npath = {dataset:?}\n\n"));
+    for (side, y, yaw) in [
+        ("left", 0.45, "-1.5707963267948966"),
+        ("right", -0.45, "1.5707963267948966"),
+    ] {
+        s.push_str(&format!(
+            "[rig.{side}]\nurdf = {urdf:?}\ntcp = \"tcp\"\n\
+             world_from_base = {{ xyz = [0.0, {y:?}, 0.0], rpy = [0.0, 0.0, {yaw}] }}\n\
+             joint_prefix = \"{side}_\"\ngripper_joint = \"{GRIPPER_JOINT}\"\n\n"
+        ));
+    }
+    let ep = episode_config(cameras);
+    let list = |v: &[String]| {
+        v.iter()
+            .map(|j| format!("{j:?}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    s.push_str(&format!(
+        "[episode]\nworld_frame = {:?}\nreference_topic = {:?}\nleft_joints = [{}]\n\
+         left_gripper_joint = {:?}\nright_joints = [{}]\nright_gripper_joint = {:?}\n\n",
+        ep.world_frame,
+        ep.reference_topic,
+        list(&ep.left_joints),
+        ep.left_gripper_joint,
+        list(&ep.right_joints),
+        ep.right_gripper_joint
+    ));
+    let t = &ep.topics;
+    s.push_str(&format!(
+        "[episode.topics]\nleft_joint_states = {:?}\nright_joint_states = {:?}\nleft_action = {:?}\n\
+         right_action = {:?}\ngoal = {:?}\ntf_static = {:?}\n\n",
+        t.left_joint_states, t.right_joint_states, t.left_action, t.right_action, t.goal, t.tf_static
+    ));
+    for c in &ep.cameras {
+        s.push_str(&format!(
+            "[[episode.cameras]]\nname = {:?}\nimage = {:?}\ndepth = {:?}\ncamera_info = {:?}\n\
+             optical_frame = {:?}\n\n",
+            c.name, c.image, c.depth, c.camera_info, c.optical_frame
+        ));
+    }
+    s.push_str(&format!(
+        "[perturb]\n# the table top is the world plane z = {TABLE_HEIGHT_M:?}; the arm bases stand on it\n\
+         table_height_m = {TABLE_HEIGHT_M:?}\n"
+    ));
+    s
+}
+
+const PALETTE: [[u8; 3]; 6] = [
+    [220, 60, 50],
+    [40, 150, 220],
+    [240, 190, 40],
+    [80, 190, 90],
+    [200, 90, 200],
+    [240, 130, 40],
+];
+
+/// Generate episode `index` (motion, signals and truth; no images).
+pub fn generate_episode(
+    rig: &Rig,
+    options: &DemoOptions,
+    index: usize,
+) -> Result<DemoEpisode, DemoError> {
+    options.validate()?;
+    let mut rng = ChaCha8Rng::seed_from_u64(
+        options
+            .seed
+            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            .wrapping_add(index as u64),
+    );
+    let ball = (index as u64).wrapping_add(options.seed).is_multiple_of(2);
+    let x: f64 = rng.random_range(0.15..0.28);
+    let y: f64 = rng.random_range(-0.03..0.03);
+    let colour = PALETTE[rng.random_range(0..PALETTE.len())];
+    let (shape, centre_z, mass_kg) = if ball {
+        let chord: f64 = rng.random_range(0.06..0.08);
+        let d = 0.03;
+        let r = ((0.5 * chord).powi(2) + d * d).sqrt();
+        (
+            ObjectShape::Ball {
+                radius_m: r,
+                pinch_offset_m: d,
+            },
+            r,
+            rng.random_range(0.3..0.6),
+        )
+    } else {
+        let size = [
+            rng.random_range(0.20..0.26),
+            rng.random_range(0.20..0.26),
+            0.065,
+        ];
+        let handle = [0.08, 0.05, rng.random_range(0.02..0.03)];
+        (
+            ObjectShape::Tray {
+                size_m: size,
+                wall_m: 0.008,
+                handle_m: handle,
+            },
+            0.5 * size[2],
+            rng.random_range(0.4..0.8),
+        )
+    };
+    let world_from_object = Pose::translation(x, y, TABLE_HEIGHT_M + centre_z);
+    let object = ObjectSpec {
+        shape,
+        colour,
+        mass_kg,
+    };
+    let plan = motion::grasp_plan(&object.shape, world_from_object, mass_kg);
+    let motion = motion::generate(rig, &plan, options, &mut rng, index)?;
+    let steps = (0..options.steps)
+        .map(|k| {
+            let carried = motion.lifted[k];
+            let tcp_from_object =
+                motion.arms[0].world_from_tcp[k].inverse() * motion.world_from_object[k];
+            StepTruth {
+                phase: PHASES[motion.phase[k]].to_string(),
+                world_from_object: scene::pose_to_array(&motion.world_from_object[k]),
+                carried_by: carried.then_some(Side::Left),
+                tcp_from_object: carried.then(|| scene::pose_to_array(&tcp_from_object)),
+                gripper_opening_m: [motion.arms[0].q[k][6], motion.arms[1].q[k][6]],
+                gripper_closed: [
+                    motion.arms[0].gripper_command[k] == 0.0,
+                    motion.arms[1].gripper_command[k] == 0.0,
+                ],
+            }
+        })
+        .collect();
+    let scene = SceneDescription {
+        format_version: SCENE_FORMAT_VERSION,
+        table_height_m: TABLE_HEIGHT_M,
+        table_centre: [0.25, 0.0, TABLE_HEIGHT_M - 0.025],
+        table_size_m: [1.1, 1.5, 0.05],
+        table_colour: [150, 115, 80],
+        floor_z_m: TABLE_HEIGHT_M - 0.75,
+        floor_colour: [90, 90, 100],
+        object,
+        lights: vec![
+            LightSpec::Directional {
+                direction: [-0.3, -0.2, -1.0],
+                intensity: [0.7, 0.7, 0.7],
+            },
+            LightSpec::Directional {
+                direction: [-0.6, 0.5, -0.4],
+                intensity: [0.25, 0.25, 0.25],
+            },
+            LightSpec::Point {
+                position: [0.8, 0.0, 1.2],
+                intensity: [0.15, 0.15, 0.15],
+            },
+        ],
+        ambient: [0.2, 0.2, 0.2],
+        background: [30, 30, 40],
+        cameras: scene::demo_cameras(options.cameras, options.size),
+        world_from_base: [
+            scene::pose_to_array(&rig.left.world_from_base),
+            scene::pose_to_array(&rig.right.world_from_base),
+        ],
+        arm_colours: [[210, 80, 60], [60, 110, 210]],
+        steps,
+    };
+    Ok(DemoEpisode {
+        index,
+        motion,
+        scene,
+    })
+}
+
+/// Render one camera of a scene with the arms at `q` and the object at `world_from_object`.
+fn render_view(
+    ctx: &mut RenderContext,
+    desc: &SceneDescription,
+    rig: &Rig,
+    camera: &CameraSpec,
+    q: [&[f64]; 2],
+    closed: [bool; 2],
+    world_from_object: &Pose,
+) -> Result<CameraFrame, DemoError> {
+    let scene = scene::build_scene(desc, rig, q, closed, world_from_object)?;
+    let cam = scene::render_camera(camera)?;
+    let frame = ctx.render_scene(&cam, &scene)?;
+    Ok(CameraFrame {
+        rgb: RgbImage {
+            width: frame.rgb.width(),
+            height: frame.rgb.height(),
+            data: frame.rgb.into_raw(),
+        },
+        depth: DepthImage {
+            width: frame.depth.width(),
+            height: frame.depth.height(),
+            metres: frame
+                .depth
+                .into_raw()
+                .into_iter()
+                .map(|d| if d > 0.0 { d } else { f32::NAN })
+                .collect(),
+        },
+    })
+}
+
+/// Render every camera at every step of an episode.
+pub fn render_episode(
+    ctx: &mut RenderContext,
+    rig: &Rig,
+    episode: &DemoEpisode,
+) -> Result<Vec<Vec<CameraFrame>>, DemoError> {
+    let m = &episode.motion;
+    let mut out = Vec::with_capacity(m.phase.len());
+    for k in 0..m.phase.len() {
+        let truth = &episode.scene.steps[k];
+        let mut frames = Vec::with_capacity(episode.scene.cameras.len());
+        for cam in &episode.scene.cameras {
+            frames.push(render_view(
+                ctx,
+                &episode.scene,
+                rig,
+                cam,
+                [&m.arms[0].q[k], &m.arms[1].q[k]],
+                truth.gripper_closed,
+                &m.world_from_object[k],
+            )?);
+        }
+        out.push(frames);
+    }
+    Ok(out)
+}
+
+fn io_err(file: &Path, what: &str) -> impl FnOnce(std::io::Error) -> DemoError {
+    let file = file.to_path_buf();
+    let what = what.to_string();
+    move |source| DemoError::Io { file, what, source }
+}
+
+/// Write `bytes` to `path` atomically (temporary file beside it, fsync, rename).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DemoError> {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
+    let mut f = std::fs::File::create(&tmp).map_err(io_err(&tmp, "cannot create"))?;
+    f.write_all(bytes).map_err(io_err(&tmp, "cannot write"))?;
+    f.sync_all().map_err(io_err(&tmp, "cannot fsync"))?;
+    drop(f);
+    std::fs::rename(&tmp, path).map_err(io_err(path, "cannot rename into place"))
+}
+
+/// The truth sidecar JSON of an episode.
+pub fn truth_json(episode: &DemoEpisode) -> Result<String, DemoError> {
+    let m = &episode.motion;
+    let flags = |a: usize| -> Vec<u8> { m.arms[a].contact.iter().map(|&c| u8::from(c)).collect() };
+    let value = serde_json::json!({
+        "contact": {"left": flags(0), "right": flags(1)},
+        "phase": m.phase.iter().map(|&p| PHASES[p]).collect::<Vec<_>>(),
+        "object_poses": m.world_from_object.iter().map(scene::pose_to_array).collect::<Vec<_>>(),
+    });
+    serde_json::to_string(&value).map_err(|e| DemoError::Scene(format!("truth JSON: {e}")))
+}
+
+/// The episode as the writer's typed steps (with rendered frames).
+pub fn episode_steps(episode: &DemoEpisode, frames: Vec<Vec<CameraFrame>>) -> Vec<Step> {
+    let m = &episode.motion;
+    let steps = m.phase.len();
+    frames
+        .into_iter()
+        .enumerate()
+        .map(|(k, cameras)| {
+            let arm = |a: usize| {
+                let t = &m.arms[a];
+                let next = (k + 1).min(steps - 1);
+                ArmState {
+                    positions: t.q[k][..6].to_vec(),
+                    velocities: t.velocity[k][..6].to_vec(),
+                    efforts: t.effort[k].clone(),
+                    gripper_position: t.q[k][6],
+                    action: ArmAction {
+                        joint_positions: t.q[next][..6].to_vec(),
+                        gripper: t.gripper_command[k],
+                    },
+                }
+            };
+            Step {
+                time_ns: LOG_TIME_START_NS + (k as f64 * 1e9 / m.hz).round() as u64,
+                left: arm(0),
+                right: arm(1),
+                cameras,
+            }
+        })
+        .collect()
+}
+
+/// What [`write_dataset`] wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DatasetReport {
+    /// Episode files.
+    pub episodes: Vec<PathBuf>,
+    /// The task config.
+    pub task: PathBuf,
+    /// Total bytes of the episode files.
+    pub bytes: u64,
+}
+
+/// Write the episode MCAP (with the scene record) and its truth sidecar.
+pub fn write_episode_files(
+    dir: &Path,
+    options: &DemoOptions,
+    episode: &DemoEpisode,
+    frames: Vec<Vec<CameraFrame>>,
+) -> Result<(PathBuf, u64), DemoError> {
+    let config = episode_config(options.cameras);
+    let path = dir.join(format!("episode_{:04}.mcap", episode.index));
+    let cameras = episode
+        .scene
+        .cameras
+        .iter()
+        .zip(&config.cameras)
+        .map(|(spec, cfg)| {
+            let pose = scene::pose_from_array(&spec.name, &spec.world_from_camera)?;
+            Ok(crate::episode::Camera {
+                name: spec.name.clone(),
+                width: spec.width,
+                height: spec.height,
+                fx: spec.k[0],
+                fy: spec.k[1],
+                cx: spec.k[2],
+                cy: spec.k[3],
+                distortion_model: "plumb_bob".into(),
+                distortion: vec![0.0; 5],
+                frame_id: cfg.optical_frame.clone(),
+                world_from_camera: scene::to_isometry(&pose),
+            })
+        })
+        .collect::<Result<Vec<_>, DemoError>>()?;
+    let mut provenance = BTreeMap::new();
+    provenance.insert("generator".to_owned(), "ropa demo-data".to_owned());
+    provenance.insert("seed".to_owned(), options.seed.to_string());
+    provenance.insert("episode_index".to_owned(), episode.index.to_string());
+    provenance.insert(
+        "options".to_owned(),
+        serde_json::to_string(options).map_err(|e| DemoError::Scene(e.to_string()))?,
+    );
+    let kind = match episode.scene.object.shape {
+        ObjectShape::Ball { .. } => "ball",
+        ObjectShape::Tray { .. } => "tray",
+    };
+    let meta = EpisodeMeta {
+        format_version: crate::episode::EPISODE_FORMAT_VERSION,
+        language_goal: Some(format!("lift the {kind} with both arms and put it back")),
+        arms: [
+            ArmInfo {
+                joints: config.left_joints.clone(),
+                gripper_joint: config.left_gripper_joint.clone(),
+            },
+            ArmInfo {
+                joints: config.right_joints.clone(),
+                gripper_joint: config.right_gripper_joint.clone(),
+            },
+        ],
+        cameras,
+        provenance,
+        source: None,
+    };
+    let write_options = WriteOptions {
+        overwrite: true,
+        ..WriteOptions::default()
+    };
+    let mut writer = EpisodeWriter::create(&path, &config, &meta, &write_options)?;
+    let mut record = BTreeMap::new();
+    record.insert(
+        scene::SCENE_KEY.to_owned(),
+        serde_json::to_string(&episode.scene).map_err(|e| DemoError::Scene(e.to_string()))?,
+    );
+    writer.write_metadata(scene::SCENE_RECORD, record)?;
+    for step in episode_steps(episode, frames) {
+        writer.write_step(&step)?;
+    }
+    let report = writer.finish()?;
+    let truth = dir.join(format!("episode_{:04}.truth.json", episode.index));
+    write_atomic(&truth, truth_json(episode)?.as_bytes())?;
+    Ok((path, report.bytes))
+}
+
+/// Generate the whole dataset into `dir`: `ur5.urdf`, `task.toml`, and per episode the MCAP file and
+/// its truth sidecar. One [`RenderContext`] renders every frame.
+pub fn write_dataset(dir: &Path, options: &DemoOptions) -> Result<DatasetReport, DemoError> {
+    options.validate()?;
+    std::fs::create_dir_all(dir).map_err(io_err(dir, "cannot create the output directory"))?;
+    write_atomic(&dir.join("ur5.urdf"), UR5_URDF.as_bytes())?;
+    let task = dir.join("task.toml");
+    write_atomic(
+        &task,
+        task_toml("ur5.urdf", ".", options.cameras).as_bytes(),
+    )?;
+    let rig = demo_rig()?;
+    let mut ctx = RenderContext::new()?;
+    let mut report = DatasetReport {
+        episodes: Vec::new(),
+        task,
+        bytes: 0,
+    };
+    for index in 0..options.episodes {
+        let episode = generate_episode(&rig, options, index)?;
+        let frames = render_episode(&mut ctx, &rig, &episode)?;
+        let (path, bytes) = write_episode_files(dir, options, &episode, frames)?;
+        report.episodes.push(path);
+        report.bytes += bytes;
+    }
+    Ok(report)
+}
+
+/// Read the scene record of a demo episode file.
+pub fn read_scene(path: &Path) -> Result<SceneDescription, DemoError> {
+    let record = crate::episode::read_metadata(path, scene::SCENE_RECORD)?.ok_or_else(|| {
+        DemoError::Input {
+            file: path.to_path_buf(),
+            what: format!(
+                "no {} metadata record (not made by ropa demo-data?)",
+                scene::SCENE_RECORD
+            ),
+        }
+    })?;
+    let text = record
+        .get(scene::SCENE_KEY)
+        .ok_or_else(|| DemoError::Input {
+            file: path.to_path_buf(),
+            what: format!(
+                "metadata {} has no key {:?}",
+                scene::SCENE_RECORD,
+                scene::SCENE_KEY
+            ),
+        })?;
+    let desc: SceneDescription = serde_json::from_str(text).map_err(|e| DemoError::Input {
+        file: path.to_path_buf(),
+        what: format!("metadata {}: {e}", scene::SCENE_RECORD),
+    })?;
+    if desc.format_version > SCENE_FORMAT_VERSION {
+        return Err(DemoError::Input {
+            file: path.to_path_buf(),
+            what: format!(
+                "scene format version {} is newer than this ropa reads ({SCENE_FORMAT_VERSION})",
+                desc.format_version
+            ),
+        });
+    }
+    Ok(desc)
+}
+
+/// What the cameras would see at step `step` of a demo episode with the arms at `q_left`, `q_right`
+/// (6 arm joints, optionally the gripper opening as a 7th value; without it the recorded opening):
+/// the object, when carried at that step, moves rigidly with the carrying gripper
+/// (`world_from_object = world_from_tcp(q) · tcp_from_object(recorded)`). One frame per camera.
+pub fn render_truth(
+    ctx: &mut RenderContext,
+    episode_file: &Path,
+    step: usize,
+    q_left: &[f64],
+    q_right: &[f64],
+) -> Result<Vec<CameraFrame>, DemoError> {
+    let desc = read_scene(episode_file)?;
+    let input = |what: String| DemoError::Input {
+        file: episode_file.to_path_buf(),
+        what,
+    };
+    let truth = desc.steps.get(step).ok_or_else(|| {
+        input(format!(
+            "step {step} is out of range (the episode has {} steps)",
+            desc.steps.len()
+        ))
+    })?;
+    let mut rig = demo_rig()?;
+    rig.left.world_from_base = scene::pose_from_array("left base", &desc.world_from_base[0])?;
+    rig.right.world_from_base = scene::pose_from_array("right base", &desc.world_from_base[1])?;
+    let mut qs = [Vec::new(), Vec::new()];
+    for (a, (name, q)) in [("q-left", q_left), ("q-right", q_right)]
+        .into_iter()
+        .enumerate()
+    {
+        if q.len() != 6 && q.len() != 7 {
+            return Err(input(format!(
+                "{name}: {} values, expected 6 (or 7 with the gripper)",
+                q.len()
+            )));
+        }
+        let mut full = q.to_vec();
+        if full.len() == 6 {
+            full.push(truth.gripper_opening_m[a]);
+        }
+        qs[a] = full;
+    }
+    let mut world_from_object =
+        scene::pose_from_array("world_from_object", &truth.world_from_object)?;
+    if let (Some(side), Some(tcp_from_object)) = (truth.carried_by, truth.tcp_from_object) {
+        let a = usize::from(side == Side::Right);
+        let arm = rig.arm(side);
+        let mut data = crate::robot::RobotData::new(&arm.model);
+        let world_from_tcp = arm.world_from_tcp(&mut data, &qs[a])?;
+        world_from_object =
+            world_from_tcp * scene::pose_from_array("tcp_from_object", &tcp_from_object)?;
+    }
+    desc.cameras
+        .iter()
+        .map(|cam| {
+            render_view(
+                ctx,
+                &desc,
+                &rig,
+                cam,
+                [&qs[0], &qs[1]],
+                truth.gripper_closed,
+                &world_from_object,
+            )
+        })
+        .collect()
+}
+
+/// Write a depth image as a NumPy `.npy` file (version 1.0, `<f4`, shape `(height, width)`), NaN
+/// where invalid; atomically.
+pub fn write_npy(path: &Path, depth: &DepthImage) -> Result<(), DemoError> {
+    let mut header = format!(
+        "{{'descr': '<f4', 'fortran_order': False, 'shape': ({}, {}), }}",
+        depth.height, depth.width
+    );
+    // magic (6) + version (2) + header length (2) + header, padded with spaces to a multiple of 64
+    // and ended by a newline
+    while (10 + header.len() + 1) % 64 != 0 {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut bytes = Vec::with_capacity(10 + header.len() + depth.metres.len() * 4);
+    bytes.extend_from_slice(b"\x93NUMPY\x01\x00");
+    let len = u16::try_from(header.len()).map_err(|_| DemoError::Input {
+        file: path.to_path_buf(),
+        what: "npy header too long".into(),
+    })?;
+    bytes.extend_from_slice(&len.to_le_bytes());
+    bytes.extend_from_slice(header.as_bytes());
+    for v in &depth.metres {
+        bytes.extend_from_slice(&v.to_le_bytes());
+    }
+    write_atomic(path, &bytes)
+}
