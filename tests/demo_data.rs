@@ -100,7 +100,7 @@ fn efforts_in_contact_differ_by_jacobian_transpose_wrench() {
             let res = residuals(&rig, &ep, a);
             let t = &ep.motion.arms[a];
             let mut contact_steps = 0;
-            for k in 0..t.q.len() {
+            for (k, res_k) in res.iter().enumerate() {
                 let w = t.wrench_in_world[k];
                 let r = arm.world_from_base.rotation.inverse();
                 let f = r * Vector3::new(w[0], w[1], w[2]);
@@ -110,9 +110,9 @@ fn efforts_in_contact_differ_by_jacobian_transpose_wrench() {
                     -(jac.transpose() * DVector::from_vec(vec![f.x, f.y, f.z, m.x, m.y, m.z]));
                 for j in 0..6 {
                     assert!(
-                        (res[k][j] - ext[j]).abs() < 1e-6,
+                        (res_k[j] - ext[j]).abs() < 1e-6,
                         "ep {i} arm {a} step {k} joint {j}: {} vs {}",
-                        res[k][j],
+                        res_k[j],
                         ext[j]
                     );
                 }
