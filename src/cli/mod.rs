@@ -12,6 +12,7 @@ use clap::{Parser, Subcommand};
 pub mod config;
 pub mod contacts;
 pub mod copy;
+pub mod demo;
 pub mod inspect;
 pub mod render_skeleton;
 pub mod robot;
@@ -55,6 +56,8 @@ enum Command {
     RenderSkeleton(render_skeleton::RenderSkeletonArgs),
     /// Per-step contact flags of each arm from joint-torque residuals.
     Contacts(contacts::ContactsArgs),
+    /// Generate the synthetic demo dataset with ground truth (or `render-truth` at other joints).
+    DemoData(demo::DemoArgs),
     /// Read an episode and write it back with ropa's writer (interop tests, debugging).
     #[command(hide = true)]
     EpisodeCopy(copy::CopyArgs),
@@ -79,6 +82,7 @@ pub fn main() -> ExitCode {
         Command::EpisodeCopy(args) => copy::run(&args),
         Command::RenderSkeleton(args) => render_skeleton::run(&args),
         Command::Contacts(args) => contacts::run(&args),
+        Command::DemoData(args) => demo::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
