@@ -6,6 +6,12 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 ROPA=${ROPA:-target/release/ropa}
 OUT=${ROPA_DEMO_OUT:-out/demo}
+# Mesa (software Vulkan) wants a private runtime directory; without one it prints a harmless error line
+if [ -z "${XDG_RUNTIME_DIR:-}" ] || [ ! -d "${XDG_RUNTIME_DIR}" ]; then
+  XDG_RUNTIME_DIR=$(mktemp -d)
+  export XDG_RUNTIME_DIR
+  trap 'rm -rf "$XDG_RUNTIME_DIR"' EXIT
+fi
 echo "== ropa demo-data --out $OUT"
 "$ROPA" demo-data --out "$OUT"
 echo "== ropa robot check --config $OUT/task.toml"
