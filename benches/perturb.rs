@@ -13,65 +13,16 @@ use std::time::Instant;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use nalgebra::Rotation3;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use ropa::cli::robot::load_rig;
 use ropa::perturb::{perturb_state, state_rng, ArmState, Outcome, PerturbConfig, PerturbScratch};
-use ropa::robot::rig::{Rig, Side};
-use ropa::robot::RobotData;
 
 const STATES: usize = 512;
 
-fn random_state(rig: &Rig, rng: &mut ChaCha8Rng, config: &PerturbConfig) -> (ArmState, ArmState) {
-    let home = [
-        0.0,
-        -1.3,
-        1.7,
-        -1.95,
-        -std::f64::consts::FRAC_PI_2,
-        0.0,
-        0.04,
-    ];
-    loop {
-        let mut arms = Vec::new();
-        for side in Side::BOTH {
-            let arm = rig.arm(side);
-            let q: Vec<f64> = home
-                .iter()
-                .enumerate()
-                .map(|(j, h)| {
-                    if j == 6 {
-                        rng.random_range(0.0..0.085)
-                    } else {
-                        h + rng.random_range(-0.4..0.4)
-                    }
-                })
-                .collect();
-            let action: Vec<f64> = q
-                .iter()
-                .enumerate()
-                .map(|(j, v)| {
-                    if j == 6 {
-                        *v
-                    } else {
-                        v + rng.random_range(-0.03..0.03)
-                    }
-                })
-                .collect();
-            let mut data = RobotData::new(&arm.model);
-            let tcp = arm.world_from_tcp(&mut data, &q).unwrap();
-            if tcp.translation.z < config.table_height_m + config.table_clearance_m + 0.02 {
-                break;
-            }
-            arms.push(ArmState { q, action });
-        }
-        if arms.len() == 2 {
-            let right = arms.pop().unwrap();
-            let left = arms.pop().unwrap();
-            return (left, right);
-        }
-    }
-}
+#[path = "../tests/support/perturb_states.rs"]
+mod perturb_states;
+use perturb_states::random_state;
 
 fn bench_perturb(c: &mut Criterion) {
     let rig = load_rig(&Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/demo.toml")).unwrap();
