@@ -32,8 +32,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::episode::{
-    ArmAction, ArmInfo, ArmState, CameraConfig, CameraFrame, DepthImage, EpisodeConfig,
-    EpisodeMeta, EpisodeWriter, RgbImage, Step, WriteOptions,
+    ArmAction, ArmState, CameraConfig, CameraFrame, DepthImage, EpisodeConfig, EpisodeMeta,
+    EpisodeWriter, RgbImage, Step, WriteOptions,
 };
 use crate::render::RenderContext;
 use crate::robot::rig::{Arm, Rig, Side};
@@ -614,16 +614,7 @@ pub fn write_episode_files(
     let meta = EpisodeMeta {
         format_version: crate::episode::EPISODE_FORMAT_VERSION,
         language_goal: Some(format!("lift the {kind} with both arms and put it back")),
-        arms: [
-            ArmInfo {
-                joints: config.left_joints.clone(),
-                gripper_joint: config.left_gripper_joint.clone(),
-            },
-            ArmInfo {
-                joints: config.right_joints.clone(),
-                gripper_joint: config.right_gripper_joint.clone(),
-            },
-        ],
+        arms: config.arm_infos(),
         cameras,
         provenance,
         source: None,

@@ -205,6 +205,20 @@ fn check_frame(field: &str, frame: &str) -> Result<(), ConfigError> {
 }
 
 impl EpisodeConfig {
+    /// The joint names of both arms, `[left, right]`, as the episode model stores them.
+    pub fn arm_infos(&self) -> [super::ArmInfo; 2] {
+        [
+            super::ArmInfo {
+                joints: self.left_joints.clone(),
+                gripper_joint: self.left_gripper_joint.clone(),
+            },
+            super::ArmInfo {
+                joints: self.right_joints.clone(),
+                gripper_joint: self.right_gripper_joint.clone(),
+            },
+        ]
+    }
+
     /// Check every field; the error names the field and the value.
     pub fn validate(&self) -> Result<(), ConfigError> {
         check_frame("world_frame", &self.world_frame)?;

@@ -672,16 +672,7 @@ impl EpisodeReader {
         let meta = EpisodeMeta {
             format_version,
             language_goal,
-            arms: [
-                ArmInfo {
-                    joints: config.left_joints.clone(),
-                    gripper_joint: config.left_gripper_joint.clone(),
-                },
-                ArmInfo {
-                    joints: config.right_joints.clone(),
-                    gripper_joint: config.right_gripper_joint.clone(),
-                },
-            ],
+            arms: config.arm_infos(),
             cameras,
             provenance,
             source: Some(path.to_owned()),
