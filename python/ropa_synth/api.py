@@ -6,7 +6,9 @@
 * settings: a ``dict`` with the fields of ``pipelines.SampleConfig`` (unknown keys are errors).
 
 ``load(model)`` returns a ``Synthesiser`` once; its methods run whole batches (``SampleConfig.batch_size``
-frames per denoising batch) and return new arrays. ``install_sigint()`` makes Ctrl-C raise
+frames per denoising batch) and return new arrays. A model trained by ropa records its training resolution;
+frames of another size are zero-padded to square and resized to it (``depth.pad_resize``, as the paper does
+for 640 x 480 cameras), synthesised, and brought back (``depth.unpad_resize``). ``install_sigint()`` makes Ctrl-C raise
 ``KeyboardInterrupt`` between Python bytecodes in the embedded interpreter (the Rust bridge calls it once:
 an interpreter initialised without signal handlers would otherwise ignore Ctrl-C during a long call).
 """
@@ -21,8 +23,10 @@ from typing import Any
 
 import numpy as np
 
-from ropa_synth.depth import DepthRange
-from ropa_synth.models import ModelConfig, SynthModels, build_models, load_run
+import cv2
+
+from ropa_synth.depth import DepthRange, pad_resize, unpad_resize
+from ropa_synth.models import ModelConfig, SynthModels, build_models, load_run, run_training_info
 from ropa_synth.pipelines import SampleConfig, prepare, synthesise_depth, synthesise_rgb
 
 
@@ -51,6 +55,18 @@ class Synthesiser:
 
     models: SynthModels
     device: str
+    resolution: int | None = None  # the training resolution (None: frames are used as given)
+
+    def _fit(self, images: np.ndarray, nearest: bool = False) -> np.ndarray:
+        if self.resolution is None or images.shape[1:3] == (self.resolution, self.resolution):
+            return images
+        return pad_resize(np.ascontiguousarray(images), self.resolution, cv2.INTER_NEAREST if nearest else cv2.INTER_AREA)
+
+    def _back(self, images: np.ndarray, like: np.ndarray, nearest: bool = False) -> np.ndarray:
+        h, w = like.shape[1:3]
+        if images.shape[1:3] == (h, w):
+            return images
+        return unpad_resize(images, h, w, cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR)
 
     @property
     def task(self) -> str:
@@ -62,7 +78,8 @@ class Synthesiser:
 
     def rgb(self, source: np.ndarray, skeleton: np.ndarray, prompts: list[str], settings: dict[str, Any] | None = None) -> np.ndarray:
         """uint8 ``N x H x W x 3`` target images."""
-        return synthesise_rgb(self.models, source, skeleton, list(prompts), sample_config(settings))
+        out = synthesise_rgb(self.models, self._fit(source), self._fit(skeleton), list(prompts), sample_config(settings))
+        return self._back(out, source)
 
     def depth(
         self,
@@ -75,27 +92,36 @@ class Synthesiser:
         settings: dict[str, Any] | None = None,
     ) -> np.ndarray:
         """float32 ``N x H x W`` target depth in metres."""
-        return synthesise_depth(
-            self.models, source_depth, target_rgb, skeleton, list(prompts), DepthRange(near, far), sample_config(settings)
+        out = synthesise_depth(
+            self.models,
+            self._fit(np.asarray(source_depth, dtype=np.float32), nearest=True),
+            self._fit(target_rgb),
+            self._fit(skeleton),
+            list(prompts),
+            DepthRange(near, far),
+            sample_config(settings),
         )
+        return self._back(out, source_depth, nearest=True)
 
 
 def load(model: str | dict[str, Any], device: str | None = None, dtype: str = "auto") -> Synthesiser:
     """``model``: a trained run directory (``ropa_model.json``) or a ``[model]`` table (``ModelConfig`` fields)."""
+    resolution = None
     if isinstance(model, dict):
         models = build_models(ModelConfig.from_dict(model))
     else:
         models = load_run(Path(model))
+        resolution = run_training_info(Path(model)).get("resolution")
     dev = prepare(models, device, dtype)
-    return Synthesiser(models, str(dev))
+    return Synthesiser(models, str(dev), int(resolution) if resolution else None)
 
 
-def train(config: str, out: str, max_steps: int | None = None, resume: bool = False) -> str:
-    """Run ``ropa_synth.train`` on a TRAIN.toml; returns the output directory."""
+def train(config: str, out: str, max_steps: int | None = None, resume: bool = False, data_dir: str | None = None) -> str:
+    """Run ``ropa_synth.train`` on a TRAIN.toml (``data_dir`` replaces ``[data].dir``); returns the output directory."""
     from ropa_synth.train import parse_config, run
 
     path = Path(config)
     if not path.is_file():
         raise ValueError(f"--config: {path} is not a file")
-    cfg = parse_config(path.read_text(), str(path))
+    cfg = parse_config(path.read_text(), str(path), data_dir)
     return str(run(cfg, Path(out), max_steps, resume))

@@ -1,11 +1,13 @@
 """Dataset adapter: training pairs from episodes on disk, and a tiny synthetic dataset generator for tests.
 
-On-disk layout (format version 1): a directory of ``*.npz`` files, one per episode and camera, each with
+On-disk layout (format version 1): a directory of episodes, one per episode and camera (or 2x2 tiling of
+four cameras), each either an ``*.npz`` file or a sub-directory of ``.npy`` files (what ``ropa export-pairs``
+and ``ropa train-controlnet`` with ``[data] task`` write; memory-mapped when read), with
 
 * ``rgb``: uint8 ``T x H x W x 3`` camera images;
 * ``skeleton``: uint8 ``T x H x W x 3`` skeleton images rendered from the joints at each step;
-* ``goal``: a 0-d string array, the language goal;
-* optional ``depth``: float32 ``T x H x W`` metric depth (needed for task ``"depth"``).
+* ``goal``: a 0-d string array (``goal.txt`` in a directory), the language goal;
+* optional ``depth``: float32 ``T x H x W`` metric depth, NaN where invalid (needed for task ``"depth"``).
 
 A training pair (paper, Sec. III-A) is: source = image at step ``t``, target = image at ``t' != t`` of the same
 episode and camera, skeleton at ``t'``, goal text. Depth pairs use the depth colormaps as source and target and
@@ -33,14 +35,30 @@ class Episode:
     depth: np.ndarray | None
 
 
-def load_episode(path: Path, size: int) -> Episode:
-    """Read one ``.npz`` episode and bring its frames to ``size x size`` (opencv pad + resize)."""
+def _read_arrays(path: Path) -> tuple[np.ndarray, np.ndarray, str, np.ndarray | None]:
+    if path.is_dir():
+        for name in ("rgb.npy", "skeleton.npy", "goal.txt"):
+            if not (path / name).is_file():
+                raise ValueError(f"{path}: missing {name} (expected rgb.npy, skeleton.npy, goal.txt[, depth.npy])")
+        rgb = np.load(path / "rgb.npy", mmap_mode="r", allow_pickle=False)
+        skel = np.load(path / "skeleton.npy", mmap_mode="r", allow_pickle=False)
+        depth = np.load(path / "depth.npy", mmap_mode="r", allow_pickle=False) if (path / "depth.npy").is_file() else None
+        return rgb, skel, (path / "goal.txt").read_text(encoding="utf-8").strip(), depth
     with np.load(path, allow_pickle=False) as npz:  # no pickles: npz arrays only
         for key in ("rgb", "skeleton", "goal"):
             if key not in npz:
                 raise ValueError(f"{path}: missing array {key!r} (expected rgb, skeleton, goal[, depth])")
-        rgb, skel, goal = npz["rgb"], npz["skeleton"], str(npz["goal"])
-        depth = npz["depth"] if "depth" in npz else None
+        return npz["rgb"], npz["skeleton"], str(npz["goal"]), (npz["depth"] if "depth" in npz else None)
+
+
+def episode_paths(root: Path) -> list[Path]:
+    """The episodes under ``root``: ``*.npz`` files and sub-directories holding ``rgb.npy``, sorted by name."""
+    return sorted([p for p in root.glob("*.npz")] + [p for p in root.iterdir() if (p / "rgb.npy").is_file()])
+
+
+def load_episode(path: Path, size: int) -> Episode:
+    """Read one episode (``.npz`` or ``.npy`` directory) and bring its frames to ``size x size`` (opencv pad + resize)."""
+    rgb, skel, goal, depth = _read_arrays(path)
     if rgb.dtype != np.uint8 or rgb.ndim != 4 or rgb.shape[3] != 3:
         raise ValueError(f"{path}: rgb must be uint8 T x H x W x 3, got {rgb.dtype} {rgb.shape}")
     if skel.shape != rgb.shape or skel.dtype != np.uint8:
@@ -50,9 +68,9 @@ def load_episode(path: Path, size: int) -> Episode:
     if rgb.shape[0] < 2:
         raise ValueError(f"{path}: need at least 2 steps to form pairs, got {rgb.shape[0]}")
     if rgb.shape[1:3] != (size, size):
-        rgb, skel = pad_resize(rgb, size), pad_resize(skel, size)
+        rgb, skel = pad_resize(np.asarray(rgb), size), pad_resize(np.asarray(skel), size)
         if depth is not None:
-            depth = pad_resize(depth.astype(np.float32), size, interpolation=cv2.INTER_NEAREST)
+            depth = pad_resize(np.asarray(depth, dtype=np.float32), size, interpolation=cv2.INTER_NEAREST)
     return Episode(path, rgb, skel, goal, depth)
 
 
@@ -69,10 +87,10 @@ class PairDataset:
     ) -> None:
         root = Path(root)
         if not root.is_dir():
-            raise ValueError(f"data.dir: {root} is not a directory of *.npz episodes")
-        files = sorted(root.glob("*.npz"))
+            raise ValueError(f"data.dir: {root} is not a directory of episodes")
+        files = episode_paths(root)
         if not files:
-            raise ValueError(f"data.dir: no *.npz episodes in {root}")
+            raise ValueError(f"data.dir: no episodes in {root} (*.npz files or directories with rgb.npy)")
         if task == "depth" and depth_range is None:
             raise ValueError("data: task 'depth' needs depth_near and depth_far")
         self.task = task

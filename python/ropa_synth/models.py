@@ -60,6 +60,9 @@ class TinyConfig:
     vae_block_out_channels: tuple[int, ...] = (16, 32)
     vae_latent_channels: int = 4
     init_seed: int = 0
+    # UNet levels below this index (the highest resolutions) have no attention blocks: self-attention over
+    # a 64x64 grid dominates a small model's cost on a CPU. 0: attention at every level but the lowest.
+    attention_from_level: int = 0
 
     def validate(self) -> None:
         if self.latent not in ("pixel", "vae"):
@@ -71,6 +74,11 @@ class TinyConfig:
                     f"model.tiny.{name}: expected positive multiples of norm_num_groups "
                     f"({self.norm_num_groups}), got {chans!r}"
                 )
+        if not 0 <= self.attention_from_level <= len(self.block_out_channels):
+            raise ModelError(
+                f"model.tiny.attention_from_level: expected 0..={len(self.block_out_channels)}, "
+                f"got {self.attention_from_level}"
+            )
         if self.cross_attention_dim % self.attention_head_dim:
             raise ModelError(
                 f"model.tiny.cross_attention_dim ({self.cross_attention_dim}) must be a multiple of "
@@ -248,10 +256,11 @@ def _scheduler_config(cfg: ModelConfig) -> dict[str, Any]:
     }
 
 
-def _unet_blocks(n: int) -> tuple[tuple[str, ...], tuple[str, ...]]:
-    down = tuple(["CrossAttnDownBlock2D"] * (n - 1) + ["DownBlock2D"])
-    up = tuple(["UpBlock2D"] + ["CrossAttnUpBlock2D"] * (n - 1))
-    return down, up
+def _unet_blocks(n: int, attention_from: int = 0) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    down = tuple(
+        "CrossAttnDownBlock2D" if attention_from <= i < n - 1 else "DownBlock2D" for i in range(n)
+    )
+    return down, tuple(b.replace("Down", "Up") for b in reversed(down))
 
 
 def build_tiny(cfg: ModelConfig) -> SynthModels:
@@ -298,7 +307,7 @@ def _build_tiny_seeded(cfg: ModelConfig) -> SynthModels:
     )
     n_cond = cfg.num_condition_images
     in_channels = latent_channels * (1 + n_cond) if cfg.kind == "concat" else latent_channels
-    down, up = _unet_blocks(len(t.block_out_channels))
+    down, up = _unet_blocks(len(t.block_out_channels), t.attention_from_level)
     unet = UNet2DConditionModel(
         in_channels=in_channels,
         out_channels=latent_channels,
@@ -466,11 +475,12 @@ def build_models(cfg: ModelConfig) -> SynthModels:
     return build_tiny(cfg) if cfg.pretrained is None else load_pretrained(cfg)
 
 
-def save_run(models: SynthModels, out: Path) -> None:
+def save_run(models: SynthModels, out: Path, training: dict[str, Any] | None = None) -> None:
     """Write a trained model to ``out`` in safetensors (+ config JSON per module) and ``ropa_model.json``.
 
     The trained module is always written; the frozen modules only for tiny models (a pretrained base stays
-    where it is and is referenced by path).
+    where it is and is referenced by path). ``training`` (resolution, depth range) is stored as
+    ``ropa_model.json: training`` so inference can bring frames to the trained size.
     """
     out.mkdir(parents=True, exist_ok=True)
     names = ["controlnet" if models.config.kind == "controlnet" else "unet"]
@@ -483,10 +493,19 @@ def save_run(models: SynthModels, out: Path) -> None:
         "format_version": FORMAT_VERSION,
         "model": models.config.to_dict(),
         "saved_modules": names,
+        "training": dict(training or {}),
     }
     tmp = out / (MODEL_META + ".tmp")
     tmp.write_text(json.dumps(meta, indent=2))
     tmp.replace(out / MODEL_META)
+
+
+def run_training_info(path: str | Path) -> dict[str, Any]:
+    """``ropa_model.json: training`` of a model directory (empty for models saved without it)."""
+    meta_path = Path(path).expanduser() / MODEL_META
+    if not meta_path.is_file():
+        return {}
+    return dict(json.loads(meta_path.read_text()).get("training", {}))
 
 
 def load_run(path: str | Path) -> SynthModels:

@@ -10,7 +10,9 @@ from the target skeleton (``"skeleton"``), at latent resolution; the loss is ``s
 Config (TOML), every field checked before any work starts; unknown fields are errors:
 
     [model]   # ropa_synth.models.ModelConfig: kind, task, pretrained, controlnet, prediction_type, [model.tiny]
-    [data]    dir (npz episodes, see ropa_synth.data), resolution, max_gap, depth_near, depth_far
+    [data]    dir (episodes, see ropa_synth.data; relative to the TRAIN.toml) or task (a ropa task TOML whose
+              MCAP episodes `ropa train-controlnet` exports into OUT/data first), resolution, max_gap,
+              depth_near, depth_far
     [train]   lr = 1e-5, weight_decay = 1e-2, batch_size = 24, epochs = 150 (the paper's defaults),
               grad_accum, mixed_precision ("no" | "fp16" | "bf16", GPU only), checkpoint_every,
               validate_every, validation_frames, validation_steps, seed, robot_weight, robot_mask,
@@ -56,6 +58,7 @@ class ConfigError(ValueError):
 @dataclass
 class DataConfig:
     dir: str = ""
+    task: str = ""
     resolution: int = 512
     max_gap: int = 0
     depth_near: float = 0.0
@@ -114,8 +117,11 @@ def _fill(cls: Any, table: dict[str, Any], where: str) -> Any:
     return obj
 
 
-def parse_config(text: str, source: str = "config") -> RunConfig:
-    """Parse and validate a TRAIN.toml; every error names the field and the value received."""
+def parse_config(text: str, source: str = "config", data_dir: str | None = None) -> RunConfig:
+    """Parse and validate a TRAIN.toml; every error names the field and the value received.
+
+    ``source`` is the file (relative ``[data].dir`` resolves against its directory when it exists);
+    ``data_dir`` replaces ``[data].dir`` (the export of ``[data].task`` by the ropa binary)."""
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
@@ -128,6 +134,15 @@ def parse_config(text: str, source: str = "config") -> RunConfig:
     except (TypeError, ValueError) as err:
         raise ConfigError(f"[model]: {err}") from err
     data = _fill(DataConfig, raw.get("data", {}), "data")
+    if data_dir is not None:
+        data.dir = data_dir
+    elif data.task and not data.dir:
+        raise ConfigError(
+            "[data].task: MCAP episodes are exported by the ropa binary (`ropa train-controlnet`, or "
+            "`ropa export-pairs` then [data].dir); from Python, set [data].dir"
+        )
+    elif data.dir and Path(source).is_file() and not Path(data.dir).expanduser().is_absolute():
+        data.dir = str(Path(source).parent / data.dir)
     train = _fill(TrainConfig, raw.get("train", {}), "train")
     cfg = RunConfig(model=model, data=data, train=train)
     validate(cfg)
@@ -137,7 +152,7 @@ def parse_config(text: str, source: str = "config") -> RunConfig:
 def validate(cfg: RunConfig) -> None:
     d, t = cfg.data, cfg.train
     checks = [
-        (bool(d.dir), "[data].dir", d.dir, "a directory of *.npz episodes"),
+        (bool(d.dir), "[data].dir", d.dir, "a directory of episodes (or [data].task)"),
         (d.resolution >= 8, "[data].resolution", d.resolution, ">= 8"),
         (d.max_gap >= 0, "[data].max_gap", d.max_gap, ">= 0 (0: any two steps)"),
         (t.lr > 0 and math.isfinite(t.lr), "[train].lr", t.lr, "> 0"),
@@ -398,7 +413,10 @@ def run(cfg: RunConfig, out: Path, max_steps: int | None = None, resume: bool = 
             if t.validate_every and trainer.step_index % t.validate_every == 0:
                 trainer.validate_images()
     bar.close()
-    save_run(trainer.models, out)
+    info: dict[str, Any] = {"resolution": cfg.data.resolution}
+    if cfg.model.task == "depth":
+        info.update(depth_near=cfg.data.depth_near, depth_far=cfg.data.depth_far)
+    save_run(trainer.models, out, info)
     return out
 
 
@@ -409,6 +427,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-steps", type=int, default=None, help="stop after this many optimizer steps in total")
     parser.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--data-dir", default=None, help="replaces [data].dir (e.g. the output of `ropa export-pairs`)")
     args = parser.parse_args(argv)
     if not args.config.is_file():
         parser.error(f"--config: {args.config} is not a file")
@@ -417,7 +436,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.out.exists() and not args.out.is_dir():
         parser.error(f"--out: {args.out} exists and is not a directory")
     try:
-        cfg = parse_config(args.config.read_text(), str(args.config))
+        cfg = parse_config(args.config.read_text(), str(args.config), args.data_dir)
         run(cfg, args.out, args.max_steps, args.resume, progress=not args.no_progress)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)

@@ -72,3 +72,31 @@ def test_sd21_sized_models_one_step_at_512():
     img = np.zeros((1, 512, 512, 3), np.uint8)
     out = synthesise_rgb(models, img, img, ["lift the ball"], SampleConfig(steps=1))
     assert out.shape == (1, 512, 512, 3)
+
+
+def test_attention_from_level_drops_high_resolution_attention():
+    from ropa_synth.models import ModelConfig, build_models
+
+    base = {"kind": "concat", "tiny": {"block_out_channels": [8, 16, 16], "cross_attention_dim": 16, "attention_head_dim": 8}}
+    full = build_models(ModelConfig.from_dict(base))
+    base["tiny"]["attention_from_level"] = 2
+    lean = build_models(ModelConfig.from_dict(base))
+    assert full.unet.config.down_block_types == ("CrossAttnDownBlock2D", "CrossAttnDownBlock2D", "DownBlock2D")
+    assert lean.unet.config.down_block_types == ("DownBlock2D", "DownBlock2D", "DownBlock2D")
+    assert lean.unet.config.up_block_types == ("UpBlock2D", "UpBlock2D", "UpBlock2D")
+    with pytest.raises(ValueError, match="attention_from_level"):
+        base["tiny"]["attention_from_level"] = 9
+        ModelConfig.from_dict(base)
+
+
+def test_frames_are_brought_to_the_training_resolution_and_back():
+    import numpy as np
+
+    from ropa_synth.api import Synthesiser
+    from ropa_synth.models import ModelConfig, build_models
+
+    models = build_models(ModelConfig.from_dict({"kind": "concat", "tiny": {"block_out_channels": [8, 16], "cross_attention_dim": 16, "attention_head_dim": 8}}))
+    s = Synthesiser(models, "cpu", resolution=16)
+    src = np.random.default_rng(0).integers(0, 255, (2, 30, 40, 3), dtype=np.uint8)
+    out = s.rgb(src, src, ["a", "b"], {"steps": 2})
+    assert out.shape == src.shape and out.dtype == np.uint8

@@ -62,3 +62,33 @@ def test_existing_run_needs_resume(tmp_path, dataset_dir):
     run(parse_config(toml), tmp_path / "r", max_steps=1, progress=False)
     with pytest.raises(ConfigError, match="--resume"):
         run(parse_config(toml), tmp_path / "r", max_steps=2, progress=False)
+
+
+def test_npy_directory_episodes_train_and_record_the_resolution(tmp_path, dataset_dir):
+    """The layout `ropa export-pairs` writes (one directory of .npy files per episode and view, read
+    memory-mapped) trains like the .npz files, and the model records its training resolution."""
+    from ropa_synth.data import PairDataset
+
+    root = tmp_path / "npy"
+    for f in sorted(dataset_dir.glob("*.npz")):
+        d = root / f"{f.stem}__front"
+        d.mkdir(parents=True)
+        with np.load(f) as z:
+            for key in ("rgb", "skeleton", "depth"):
+                np.save(d / f"{key}.npy", z[key])
+            (d / "goal.txt").write_text(str(z["goal"]))
+    a = PairDataset(dataset_dir, 16, max_gap=2)
+    b = PairDataset(root, 16, max_gap=2)
+    assert len(a) == len(b) > 0
+    for key in ("source", "target"):
+        np.testing.assert_array_equal(a.batch([0, 5])[key], b.batch([0, 5])[key])
+    cfg = parse_config(train_toml(dataset_dir, "concat"), data_dir=str(root))
+    out = run(cfg, tmp_path / "run", max_steps=2, progress=False)
+    from ropa_synth.models import run_training_info
+
+    assert run_training_info(out)["resolution"] == cfg.data.resolution
+
+
+def test_data_task_needs_the_binary(dataset_dir):
+    with pytest.raises(ConfigError, match=r"\[data\].task"):
+        parse_config(train_toml(dataset_dir, "concat").replace(f'dir = "{dataset_dir}"', 'task = "task.toml"'))
