@@ -32,6 +32,7 @@ pub mod contact;
 pub mod demo;
 pub mod episode;
 pub mod perturb;
+pub mod pipeline;
 pub mod pose;
 pub mod render;
 pub mod robot;

@@ -55,3 +55,17 @@ fn bad_fields_are_named() {
     assert!(err.contains("right_nope"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn every_bundled_task_config_loads() {
+    // the demo, the four-camera tiled example, its training data and the real-rig example
+    for name in ["demo", "demo-4cam", "train-data-4cam", "real-rig"] {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("configs/{name}.toml"));
+        let task = Task::load(&path).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+        assert_eq!(task.file.perturb.every_k, 8, "{name}");
+        if name.contains("4cam") {
+            assert!(task.file.skeleton.tiled, "{name}");
+            assert_eq!(task.file.episode.cameras.len(), 4, "{name}");
+        }
+    }
+}

@@ -12,6 +12,8 @@
 //! [contact] …                 # detector settings: see contact::ContactConfig
 //! [perturb] …                 # perturbation settings: see perturb::PerturbConfig
 //! [skeleton] …                # skeleton image settings: see pose::SkeletonConfig
+//! [augment] …                 # the augment job: see pipeline::config::AugmentConfig
+//! [synth] …                   # models and sampling: see pipeline::config::SynthConfig
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -22,6 +24,7 @@ use super::UsageError;
 use crate::contact::ContactConfig;
 use crate::episode::EpisodeConfig;
 use crate::perturb::PerturbConfig;
+use crate::pipeline::config::{AugmentConfig, SynthConfig};
 use crate::pose::SkeletonConfig;
 use crate::robot::rig::{Rig, RigConfig, Side};
 
@@ -47,6 +50,10 @@ pub struct TaskFile {
     pub perturb: PerturbConfig,
     #[serde(default)]
     pub skeleton: SkeletonConfig,
+    #[serde(default)]
+    pub augment: AugmentConfig,
+    #[serde(default)]
+    pub synth: SynthConfig,
 }
 
 /// A validated task.
@@ -78,6 +85,8 @@ impl Task {
         file.contact.validate().map_err(|e| bad(e.to_string()))?;
         file.perturb.validate().map_err(|e| bad(e.to_string()))?;
         file.skeleton.validate().map_err(|e| bad(e.to_string()))?;
+        file.augment.validate().map_err(bad)?;
+        file.synth.validate().map_err(bad)?;
         if let Some(name) = file
             .skeleton
             .tile_order

@@ -9,10 +9,12 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+pub mod augment;
 pub mod config;
 pub mod contacts;
 pub mod copy;
 pub mod demo;
+pub mod eval;
 pub mod inspect;
 pub mod render_skeleton;
 pub mod robot;
@@ -45,11 +47,17 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Augment a dataset: perturb every k-th state, render skeletons, synthesise RGB-D, write MCAP.
+    Augment(augment::AugmentArgs),
+    /// Quality of an augmented demo dataset against the truth (pose IoU, PSNR, SSIM, depth, contact F1).
+    Eval(eval::EvalArgs),
     /// Robot model checks: forward kinematics, inverse kinematics, inverse dynamics, rig check.
     #[command(subcommand)]
     Robot(robot::RobotCommand),
     /// Train the pose-conditioned ControlNet (or the concat UNet) from a TOML config.
     TrainControlnet(train::TrainArgs),
+    /// Export a task's episodes as training pairs (images, skeletons, depth, goal) for ropa_synth.
+    ExportPairs(train::ExportArgs),
     /// Describe an MCAP file: topics, counts, duration, cameras, joints, goal; report damage.
     Inspect(inspect::InspectArgs),
     /// Render the skeleton of the recorded joint state at one step, at the episode's camera calibration.
@@ -76,8 +84,11 @@ pub fn main() -> ExitCode {
     };
     init_logging(&cli.log);
     let result: anyhow::Result<()> = match cli.command {
+        Command::Augment(args) => augment::run(&args),
+        Command::Eval(args) => eval::run(&args),
         Command::Robot(cmd) => robot::run(cmd),
         Command::TrainControlnet(args) => train::run(&args),
+        Command::ExportPairs(args) => train::run_export(&args),
         Command::Inspect(args) => inspect::run(&args),
         Command::EpisodeCopy(args) => copy::run(&args),
         Command::RenderSkeleton(args) => render_skeleton::run(&args),

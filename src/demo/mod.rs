@@ -435,6 +435,7 @@ pub fn generate_episode(
 }
 
 /// Render one camera of a scene with the arms at `q` and the object at `world_from_object`.
+#[allow(clippy::too_many_arguments)] // the scene, the view and the state to draw; all distinct
 fn render_view(
     ctx: &mut RenderContext,
     desc: &SceneDescription,
@@ -443,8 +444,9 @@ fn render_view(
     q: [&[f64]; 2],
     closed: [bool; 2],
     world_from_object: &Pose,
+    with_arms: bool,
 ) -> Result<CameraFrame, DemoError> {
-    let scene = scene::build_scene(desc, rig, q, closed, world_from_object)?;
+    let scene = scene::build_scene(desc, rig, q, closed, world_from_object, with_arms)?;
     let cam = scene::render_camera(camera)?;
     let frame = ctx.render_scene(&cam, &scene)?;
     Ok(CameraFrame {
@@ -486,6 +488,7 @@ pub fn render_episode(
                 [&m.arms[0].q[k], &m.arms[1].q[k]],
                 truth.gripper_closed,
                 &m.world_from_object[k],
+                true,
             )?);
         }
         out.push(frames);
@@ -715,6 +718,19 @@ pub fn render_truth(
     q_left: &[f64],
     q_right: &[f64],
 ) -> Result<Vec<CameraFrame>, DemoError> {
+    render_truth_scene(ctx, episode_file, step, q_left, q_right, true)
+}
+
+/// [`render_truth`], optionally without the arms (the object still where the arms would carry it):
+/// the "scene without the robot" that robot masks are measured against.
+pub fn render_truth_scene(
+    ctx: &mut RenderContext,
+    episode_file: &Path,
+    step: usize,
+    q_left: &[f64],
+    q_right: &[f64],
+    with_arms: bool,
+) -> Result<Vec<CameraFrame>, DemoError> {
     let desc = read_scene(episode_file)?;
     let input = |what: String| DemoError::Input {
         file: episode_file.to_path_buf(),
@@ -767,6 +783,7 @@ pub fn render_truth(
                 [&qs[0], &qs[1]],
                 truth.gripper_closed,
                 &world_from_object,
+                with_arms,
             )
         })
         .collect()

@@ -285,6 +285,7 @@ pub fn build_scene(
     q: [&[f64]; 2],
     closed: [bool; 2],
     world_from_object: &Pose,
+    with_arms: bool,
 ) -> Result<Scene, DemoError> {
     let mut primitives = vec![
         Primitive {
@@ -306,6 +307,9 @@ pub fn build_scene(
     ];
     primitives.extend(object_primitives(&desc.object, world_from_object));
     for (a, side) in Side::BOTH.into_iter().enumerate() {
+        if !with_arms {
+            break;
+        }
         let arm = rig.arm(side);
         let mut data = RobotData::new(&arm.model);
         let skeleton = arm_skeleton(arm, &mut data, q[a], closed[a])?;

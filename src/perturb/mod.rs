@@ -245,7 +245,7 @@ pub enum Method {
 }
 
 /// The perturbation of one arm.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ArmPerturbation {
     /// World-frame translation of the TCP, metres.
     pub translation_m: [f64; 3],
@@ -266,7 +266,7 @@ pub struct ArmPerturbation {
 }
 
 /// One replaced state.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Perturbation {
     pub contact: bool,
     pub method: Method,

@@ -429,12 +429,14 @@ impl Synthesiser {
     }
 }
 
-/// Run the training script (`python -m ropa_synth.train`) in the embedded interpreter.
+/// Run the training script (`python -m ropa_synth.train`) in the embedded interpreter; `data_dir`
+/// replaces the config's `[data] dir` (exported training pairs).
 pub fn train(
     config: &Path,
     out: &Path,
     max_steps: Option<u64>,
     resume: bool,
+    data_dir: Option<&Path>,
 ) -> Result<PathBuf, SynthError> {
     start(None, None)?;
     Python::attach(|py| {
@@ -448,6 +450,7 @@ pub fn train(
                     out.to_string_lossy().as_ref(),
                     max_steps,
                     resume,
+                    data_dir.map(|d| d.to_string_lossy().into_owned()),
                 ),
             )?
             .extract()

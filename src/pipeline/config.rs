@@ -1,0 +1,184 @@
+//! The `[augment]` and `[synth]` tables of a task config.
+//!
+//! ```toml
+//! [augment]
+//! frames_in_flight = 64      # steps held between reading and writing (bounds memory)
+//! synth_batch = 8            # replaced states per synthesis call
+//! on_bad_episode = "skip"    # or "fail"
+//! report_states = 24         # replaced states shown in report/index.html
+//!
+//! [synth]
+//! rgb_model = "../assets/models/demo-rgb"      # a model directory written by ropa train-controlnet
+//! depth_model = "../assets/models/demo-depth"  # optional; without it replaced depth is written invalid
+//! device = "auto"            # auto | cpu | cuda[:N]
+//! scheduler = "ddim"         # or "dpmsolver++"
+//! steps = 20
+//! guidance_scale = 1.0
+//! strength = 1.0             # RGB img2img strength from the source (1: from noise)
+//! depth_steps = 20
+//! depth_strength = 0.8       # depth img2img strength from the source depth colormap
+//! seed = 0
+//! batch_size = 8             # frames per denoising batch
+//! composite_dilate_px = 0    # > 0: keep source pixels outside the dilated source + target skeletons
+//! # depth_near_m / depth_far_m: the colormap range (default: the depth model's training range)
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+/// What to do with an episode that cannot be read or processed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum OnBadEpisode {
+    /// Report it (path and error), go on with the others, exit 1 at the end.
+    #[default]
+    Skip,
+    /// Stop the run.
+    Fail,
+}
+
+/// `[augment]`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct AugmentConfig {
+    /// Steps held between reading and writing.
+    pub frames_in_flight: usize,
+    /// Replaced states per synthesis call.
+    pub synth_batch: usize,
+    /// Bad episode policy.
+    pub on_bad_episode: OnBadEpisode,
+    /// Replaced states shown in the report.
+    pub report_states: usize,
+}
+
+impl Default for AugmentConfig {
+    fn default() -> Self {
+        Self {
+            frames_in_flight: 64,
+            synth_batch: 8,
+            on_bad_episode: OnBadEpisode::Skip,
+            report_states: 24,
+        }
+    }
+}
+
+/// `[synth]`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct SynthConfig {
+    /// RGB model directory (relative to the config file).
+    pub rgb_model: Option<PathBuf>,
+    /// Depth model directory.
+    pub depth_model: Option<PathBuf>,
+    /// Torch device.
+    pub device: String,
+    /// Sampler.
+    pub scheduler: String,
+    /// RGB denoising steps.
+    pub steps: u32,
+    /// Classifier-free guidance.
+    pub guidance_scale: f64,
+    /// RGB img2img strength.
+    pub strength: f64,
+    /// Depth denoising steps.
+    pub depth_steps: u32,
+    /// Depth img2img strength.
+    pub depth_strength: f64,
+    /// Base seed of the synthesis noise.
+    pub seed: u64,
+    /// Frames per denoising batch.
+    pub batch_size: u32,
+    /// Keep source pixels outside the source and target skeletons dilated by this many pixels (0: off).
+    pub composite_dilate_px: u32,
+    /// Colormap range, metres (default: the depth model's training range).
+    pub depth_near_m: Option<f32>,
+    /// See `depth_near_m`.
+    pub depth_far_m: Option<f32>,
+}
+
+impl Default for SynthConfig {
+    fn default() -> Self {
+        Self {
+            rgb_model: None,
+            depth_model: None,
+            device: "auto".into(),
+            scheduler: "ddim".into(),
+            steps: 20,
+            guidance_scale: 1.0,
+            strength: 1.0,
+            depth_steps: 20,
+            depth_strength: 0.8,
+            seed: 0,
+            batch_size: 8,
+            composite_dilate_px: 0,
+            depth_near_m: None,
+            depth_far_m: None,
+        }
+    }
+}
+
+impl AugmentConfig {
+    /// Check every field; the message names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.frames_in_flight < 2 {
+            return Err(format!(
+                "augment.frames_in_flight = {}: expected >= 2",
+                self.frames_in_flight
+            ));
+        }
+        if self.synth_batch == 0 {
+            return Err("augment.synth_batch = 0: expected >= 1".into());
+        }
+        Ok(())
+    }
+}
+
+impl SynthConfig {
+    /// Check every field; the message names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        if !["ddim", "dpmsolver++"].contains(&self.scheduler.as_str()) {
+            return Err(format!(
+                "synth.scheduler = {:?}: expected ddim or dpmsolver++",
+                self.scheduler
+            ));
+        }
+        if self.steps == 0 || self.depth_steps == 0 {
+            return Err("synth.steps / synth.depth_steps: expected >= 1".into());
+        }
+        for (name, v) in [
+            ("strength", self.strength),
+            ("depth_strength", self.depth_strength),
+        ] {
+            if !(v > 0.0 && v <= 1.0) {
+                return Err(format!("synth.{name} = {v}: expected 0 < strength <= 1"));
+            }
+        }
+        if !(self.guidance_scale.is_finite() && self.guidance_scale >= 1.0) {
+            return Err(format!(
+                "synth.guidance_scale = {}: expected >= 1",
+                self.guidance_scale
+            ));
+        }
+        if self.batch_size == 0 {
+            return Err("synth.batch_size = 0: expected >= 1".into());
+        }
+        if let (Some(n), Some(f)) = (self.depth_near_m, self.depth_far_m) {
+            if !(n.is_finite() && f.is_finite() && 0.0 <= n && n < f) {
+                return Err(format!(
+                    "synth.depth_near_m / depth_far_m = {n} / {f}: expected 0 <= near < far"
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// A model path resolved against the config's directory.
+    pub fn resolve(config: &Path, path: &Path) -> PathBuf {
+        if path.is_absolute() {
+            path.to_path_buf()
+        } else {
+            config.parent().unwrap_or(Path::new(".")).join(path)
+        }
+    }
+}

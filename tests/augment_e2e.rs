@@ -1,0 +1,536 @@
+//! `ropa augment` end to end on a tiny generated set with small models trained here for two steps:
+//! the output holds the originals (byte for byte) and one augmented copy per episode; in each copy
+//! exactly the replaced k-th states differ, their joint states equal the recorded IK solution and
+//! their actions follow the label mode, and every other message is byte-identical to the input's
+//! (checked with the Python `mcap` reader); the same config gives byte-identical files; a run killed
+//! with SIGKILL and resumed gives the same output as an uninterrupted one; a bad episode among good
+//! ones is reported with its path, skipped, and makes the exit code 1. Needs the project venv
+//! (`ROPA_VENV`, exported by `make test`), unless `ROPA_SKIP_PYTHON_TESTS=1`.
+
+// Test crate: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use ropa::cli::config::Task;
+use ropa::cli::render_skeleton::step_q;
+use ropa::episode::read_episode;
+use ropa::pipeline::augment::{EpisodeProvenance, Manifest};
+use ropa::robot::rig::Side;
+
+fn venv() -> Option<PathBuf> {
+    match std::env::var_os("ROPA_VENV") {
+        Some(v) if Path::new(&v).join("bin/python").exists() => Some(PathBuf::from(v)),
+        _ if std::env::var_os("ROPA_SKIP_PYTHON_TESTS").is_some_and(|v| v == "1") => {
+            eprintln!("ROPA_SKIP_PYTHON_TESTS=1: skipping the augment end-to-end test");
+            None
+        }
+        _ => panic!("ROPA_VENV is not set or has no bin/python: run `make test`, or set ROPA_SKIP_PYTHON_TESTS=1"),
+    }
+}
+
+fn ropa() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_ropa"));
+    c.env("ROPA_LOG", "warn");
+    c
+}
+
+fn run_ok(mut c: Command) -> String {
+    let out = c.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{c:?} failed: {}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+const TRAIN: &str = r#"
+[model]
+kind = "concat"
+task = "TASK"
+[model.tiny]
+block_out_channels = [16, 32]
+attention_from_level = 1
+text_layers = 1
+[data]
+task = "data/task.toml"
+resolution = 32
+max_gap = 4
+depth_near = 0.3
+depth_far = 6.0
+[train]
+lr = 1e-3
+batch_size = 4
+max_steps = 2
+validate_every = 0
+device = "cpu"
+"#;
+
+/// The shared fixture: data, two tiny models, a task config (built once per test binary).
+fn fixture() -> Option<&'static PathBuf> {
+    venv()?;
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    Some(DIR.get_or_init(|| {
+        let dir = std::env::temp_dir().join(format!("ropa-augment-e2e-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut c = ropa();
+        c.args(["demo-data", "--out"]).arg(dir.join("data"));
+        c.args(["--episodes", "2", "--steps", "60", "--size", "48", "--seed", "5"]);
+        run_ok(c);
+        for task in ["rgb", "depth"] {
+            let cfg = dir.join(format!("train-{task}.toml"));
+            std::fs::write(&cfg, TRAIN.replace("TASK", task)).unwrap();
+            let mut c = ropa();
+            c.args(["train-controlnet", "--config"]).arg(&cfg).arg("--out").arg(dir.join(format!("model-{task}")));
+            run_ok(c);
+        }
+        let task = std::fs::read_to_string(dir.join("data/task.toml"))
+            .unwrap()
+            .replace("path = \".\"", "path = \"data\"")
+            .replace("urdf = \"ur5.urdf\"", "urdf = \"data/ur5.urdf\"");
+        let task = format!(
+            "{task}\n[augment]\nsynth_batch = 3\nframes_in_flight = 20\n\n[synth]\nrgb_model = \"model-rgb\"\ndepth_model = \"model-depth\"\nsteps = 3\ndepth_steps = 3\ncomposite_dilate_px = 3\n"
+        );
+        std::fs::write(dir.join("task.toml"), task).unwrap();
+        dir
+    }))
+}
+
+fn augment(dir: &Path, out: &str, resume: bool) -> std::process::Output {
+    let mut c = ropa();
+    c.current_dir(dir).args([
+        "augment",
+        "--config",
+        "task.toml",
+        "--no-progress",
+        "--out",
+        out,
+    ]);
+    if resume {
+        c.arg("--resume");
+    }
+    c.output().unwrap()
+}
+
+fn manifest(dir: &Path) -> Manifest {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("manifest.json")).unwrap()).unwrap()
+}
+
+/// The augmented output `out` (relative to the fixture) once, shared by the tests.
+fn reference() -> Option<&'static PathBuf> {
+    let dir = fixture()?;
+    static OUT: OnceLock<PathBuf> = OnceLock::new();
+    Some(OUT.get_or_init(|| {
+        let out = augment(dir, "out-ref", false);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        dir.join("out-ref")
+    }))
+}
+
+#[test]
+fn augmented_copies_change_exactly_the_replaced_states() {
+    let Some(out) = reference() else { return };
+    let dir = fixture().unwrap();
+    let task = Task::load(&dir.join("task.toml")).unwrap();
+    let m = manifest(out);
+    assert_eq!(m.episodes.len(), 2);
+    assert!(m.failed.is_empty());
+    let mut replaced_total = 0;
+    for e in &m.episodes {
+        // originals byte for byte
+        assert_eq!(
+            std::fs::read(out.join(&e.original)).unwrap(),
+            std::fs::read(&e.source).unwrap(),
+            "{}",
+            e.original
+        );
+        let prov: EpisodeProvenance =
+            serde_json::from_str(&std::fs::read_to_string(out.join(&e.provenance)).unwrap())
+                .unwrap();
+        let orig = read_episode(&out.join(&e.original), &task.file.episode).unwrap();
+        let aug = read_episode(&out.join(&e.augmented), &task.file.episode).unwrap();
+        assert_eq!(orig.steps.len(), aug.steps.len());
+        let k = task.file.perturb.every_k;
+        // every k-th state but frame 0 is in the provenance, nothing else
+        let listed: Vec<usize> = prov.states.iter().map(|s| s.step).collect();
+        let expected: Vec<usize> = (1..orig.steps.len()).filter(|t| t % k == 0).collect();
+        assert_eq!(listed, expected);
+        for (t, (o, a)) in orig.steps.iter().zip(&aug.steps).enumerate() {
+            let rec = prov
+                .states
+                .iter()
+                .find(|s| s.step == t && s.outcome == "replaced");
+            match rec {
+                None => assert!(
+                    same_step(o, a),
+                    "{} step {t} must be unchanged",
+                    e.augmented
+                ),
+                Some(rec) => {
+                    replaced_total += 1;
+                    let p = rec.perturbation.as_ref().unwrap();
+                    for (side, arm) in [(Side::Left, &p.left), (Side::Right, &p.right)] {
+                        let q = step_q(&task, side, a).unwrap();
+                        for (x, y) in q.iter().zip(&arm.q) {
+                            assert!(
+                                (x - y).abs() < 1e-12,
+                                "step {t}: joint state is not the IK solution"
+                            );
+                        }
+                        // label mode recover: the arm targets stay the recorded ones
+                        let (so, sa) = match side {
+                            Side::Left => (&o.left, &a.left),
+                            Side::Right => (&o.right, &a.right),
+                        };
+                        assert_eq!(
+                            so.action, sa.action,
+                            "step {t}: recover labels keep the action"
+                        );
+                        assert_ne!(
+                            so.positions, sa.positions,
+                            "step {t}: the joint state must move"
+                        );
+                    }
+                    assert_ne!(
+                        o.cameras[0].rgb, a.cameras[0].rgb,
+                        "step {t}: image not replaced"
+                    );
+                    assert_eq!(rec.depth, "synthesised");
+                    assert_eq!(o.time_ns, a.time_ns);
+                }
+            }
+        }
+    }
+    assert!(
+        replaced_total >= 10,
+        "only {replaced_total} states replaced"
+    );
+
+    // the Python mcap reader opens every output, and every message of the unchanged steps is
+    // byte-identical to the input's
+    let py = venv().unwrap().join("bin/python");
+    let script = r#"
+import json, sys
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+out = sys.argv[1]
+m = json.load(open(f"{out}/manifest.json"))
+for e in m["episodes"]:
+    prov = json.load(open(f"{out}/{e['provenance']}"))
+    replaced = {s["time_ns"] for s in prov["states"] if s["outcome"] == "replaced"}
+    def messages(path):
+        with open(path, "rb") as f:
+            r = make_reader(f, decoder_factories=[DecoderFactory()])
+            return [(c.topic, msg.log_time, msg.data, dec) for _, c, msg, dec in r.iter_decoded_messages()]
+    orig = messages(f"{out}/{e['original']}")
+    aug = messages(f"{out}/{e['augmented']}")
+    assert len(orig) == len(aug), (len(orig), len(aug))
+    same = diff = 0
+    for (t0, l0, d0, _), (t1, l1, d1, m1) in zip(orig, aug):
+        assert (t0, l0) == (t1, l1), (t0, l0, t1, l1)
+        if d0 == d1:
+            same += 1
+        else:
+            diff += 1
+            # only messages matched to replaced steps (within the matching tolerance) may differ
+            assert any(abs(l1 - t) <= 50_000_000 for t in replaced), (t1, l1)
+    assert diff > 0 and same > diff
+    print(e["augmented"], same, diff)
+"#;
+    let res = Command::new(py)
+        .arg("-c")
+        .arg(script)
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(
+        res.status.success(),
+        "python check failed: {}\n{}",
+        String::from_utf8_lossy(&res.stdout),
+        String::from_utf8_lossy(&res.stderr)
+    );
+    // the report exists and shows images
+    let html = std::fs::read_to_string(out.join("report/index.html")).unwrap();
+    assert!(html.contains("<img src=\"episode_0000/step_0008_synthesised.png\""));
+    assert!(out.join("report/contact_sheet.png").is_file());
+}
+
+/// Steps equal field for field, depth compared bit for bit (NaN marks invalid pixels).
+fn same_step(a: &ropa::episode::Step, b: &ropa::episode::Step) -> bool {
+    let strip = |s: &ropa::episode::Step| {
+        let mut s = s.clone();
+        for c in &mut s.cameras {
+            c.depth.metres.clear();
+        }
+        s
+    };
+    let bits = |s: &ropa::episode::Step| -> Vec<Vec<u32>> {
+        s.cameras
+            .iter()
+            .map(|c| c.depth.metres.iter().map(|v| v.to_bits()).collect())
+            .collect()
+    };
+    strip(a) == strip(b) && bits(a) == bits(b)
+}
+
+fn same_outputs(a: &Path, b: &Path) {
+    let (ma, mb) = (manifest(a), manifest(b));
+    assert_eq!(
+        ma.files,
+        mb.files,
+        "manifest files differ between {} and {}",
+        a.display(),
+        b.display()
+    );
+    for f in &ma.files {
+        assert_eq!(
+            std::fs::read(a.join(&f.path)).unwrap(),
+            std::fs::read(b.join(&f.path)).unwrap(),
+            "{}",
+            f.path
+        );
+    }
+    assert_eq!(
+        std::fs::read(a.join("report/index.html")).unwrap(),
+        std::fs::read(b.join("report/index.html")).unwrap()
+    );
+}
+
+#[test]
+fn same_config_gives_identical_output_and_refuses_to_overwrite() {
+    let Some(out) = reference() else { return };
+    let dir = fixture().unwrap();
+    let again = augment(dir, "out-again", false);
+    assert!(
+        again.status.success(),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
+    same_outputs(out, &dir.join("out-again"));
+    // a second run into the same directory without --resume is refused (exit 2), nothing changed
+    let before = std::fs::read(dir.join("out-again/manifest.json")).unwrap();
+    let refused = augment(dir, "out-again", false);
+    assert_eq!(
+        refused.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&refused.stderr)
+    );
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("--resume"));
+    assert_eq!(
+        before,
+        std::fs::read(dir.join("out-again/manifest.json")).unwrap()
+    );
+}
+
+#[test]
+fn killed_run_resumes_to_the_same_output() {
+    let Some(out) = reference() else { return };
+    let dir = fixture().unwrap();
+    let target = dir.join("out-killed");
+    let mut child = ropa()
+        .current_dir(dir)
+        .args([
+            "augment",
+            "--config",
+            "task.toml",
+            "--no-progress",
+            "--out",
+            "out-killed",
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // kill (SIGKILL) as soon as the first episode is final: the second is then part-way
+    let start = Instant::now();
+    let killed = loop {
+        let done = std::fs::read_to_string(target.join("manifest.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<Manifest>(&t).ok())
+            .is_some_and(|m| !m.episodes.is_empty());
+        if done {
+            child.kill().unwrap();
+            break true;
+        }
+        if child.try_wait().unwrap().is_some() {
+            break false;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(300),
+            "augment did not progress"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    let status = child.wait().unwrap();
+    assert!(
+        killed && status.code().is_none(),
+        "the run ended before it could be killed: {status:?}"
+    );
+    let part = manifest(&target);
+    assert_eq!(part.episodes.len(), 1, "killed after the first episode");
+    // nothing half-written under a final name
+    for sub in ["augmented", "original", "provenance"] {
+        for e in std::fs::read_dir(target.join(sub)).unwrap().flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            assert!(
+                name.starts_with('.') || part.files.iter().any(|f| f.path.ends_with(&name)),
+                "{sub}/{name} is not final"
+            );
+        }
+    }
+    let resumed = augment(dir, "out-killed", true);
+    assert!(
+        resumed.status.success(),
+        "{}",
+        String::from_utf8_lossy(&resumed.stderr)
+    );
+    assert!(String::from_utf8_lossy(&resumed.stdout).contains("(1 already done"));
+    same_outputs(out, &target);
+    // no temporary files remain
+    for sub in ["augmented", "original", "provenance"] {
+        for e in std::fs::read_dir(target.join(sub)).unwrap().flatten() {
+            assert!(
+                !e.file_name().to_string_lossy().contains(".tmp-"),
+                "{:?}",
+                e.path()
+            );
+        }
+    }
+}
+
+#[test]
+fn bad_episode_is_reported_and_skipped() {
+    let Some(_) = reference() else { return };
+    let dir = fixture().unwrap();
+    let bad = dir.join("bad");
+    let _ = std::fs::remove_dir_all(&bad);
+    std::fs::create_dir_all(bad.join("data")).unwrap();
+    for f in ["episode_0000.mcap", "episode_0001.mcap", "ur5.urdf"] {
+        std::fs::copy(dir.join("data").join(f), bad.join("data").join(f)).unwrap();
+    }
+    let good = std::fs::read(dir.join("data/episode_0001.mcap")).unwrap();
+    std::fs::write(bad.join("data/episode_0000b.mcap"), &good[..good.len() / 2]).unwrap();
+    for m in ["model-rgb", "model-depth"] {
+        let _ = std::fs::remove_file(bad.join(m));
+        std::os::unix::fs::symlink(dir.join(m), bad.join(m)).unwrap();
+    }
+    std::fs::copy(dir.join("task.toml"), bad.join("task.toml")).unwrap();
+    let out = augment(&bad, "out", false);
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("episode_0000b.mcap"), "{stderr}");
+    let m = manifest(&bad.join("out"));
+    assert_eq!(m.episodes.len(), 2);
+    assert_eq!(m.failed.len(), 1);
+    assert!(m.failed[0].0.ends_with("episode_0000b.mcap"));
+    // the bad episode left nothing in the output
+    assert!(!bad.join("out/augmented/episode_0000b.mcap").exists());
+}
+
+#[test]
+fn four_cameras_tiled_are_synthesised_as_one_image_and_untiled() {
+    let Some(base) = fixture() else { return };
+    let dir = base.join("tiled");
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut c = ropa();
+    c.args(["demo-data", "--out"]).arg(dir.join("data"));
+    c.args([
+        "--episodes",
+        "1",
+        "--steps",
+        "60",
+        "--size",
+        "32",
+        "--cameras",
+        "4",
+        "--seed",
+        "6",
+    ]);
+    run_ok(c);
+    let task = std::fs::read_to_string(dir.join("data/task.toml"))
+        .unwrap()
+        .replace("path = \".\"", "path = \"data\"")
+        .replace("urdf = \"ur5.urdf\"", "urdf = \"data/ur5.urdf\"");
+    let task = format!("{task}\n[skeleton]\ntiled = true\n");
+    std::fs::write(dir.join("task.toml"), &task).unwrap();
+    let train = dir.join("train.toml");
+    std::fs::write(
+        &train,
+        TRAIN
+            .replace("TASK", "rgb")
+            .replace("data/task.toml", "task.toml"),
+    )
+    .unwrap();
+    let mut c = ropa();
+    c.args(["train-controlnet", "--config"])
+        .arg(&train)
+        .arg("--out")
+        .arg(dir.join("model"));
+    run_ok(c);
+    // the export tiled the four 32 px views into one 64 px view
+    let rgb = std::fs::metadata(dir.join("model/data/episode_0000__tiled/rgb.npy"))
+        .unwrap()
+        .len();
+    assert_eq!(rgb, 128 + 60 * 64 * 64 * 3);
+    std::fs::write(
+        dir.join("task.toml"),
+        format!("{task}\n[synth]\nrgb_model = \"model\"\nsteps = 2\n"),
+    )
+    .unwrap();
+    let out = augment(&dir, "out", false);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let t = Task::load(&dir.join("task.toml")).unwrap();
+    let orig = read_episode(&dir.join("out/original/episode_0000.mcap"), &t.file.episode).unwrap();
+    let aug = read_episode(
+        &dir.join("out/augmented/episode_0000.mcap"),
+        &t.file.episode,
+    )
+    .unwrap();
+    let prov: EpisodeProvenance = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("out/provenance/episode_0000.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(prov.views, vec!["tiled".to_string()]);
+    let replaced: Vec<usize> = prov
+        .states
+        .iter()
+        .filter(|s| s.outcome == "replaced")
+        .map(|s| s.step)
+        .collect();
+    assert!(!replaced.is_empty());
+    for (t, (o, a)) in orig.steps.iter().zip(&aug.steps).enumerate() {
+        if replaced.contains(&t) {
+            for c in 0..4 {
+                assert_eq!((a.cameras[c].rgb.width, a.cameras[c].rgb.height), (32, 32));
+                assert_ne!(o.cameras[c].rgb, a.cameras[c].rgb, "step {t} camera {c}");
+            }
+            assert_eq!(
+                prov.states.iter().find(|s| s.step == t).unwrap().depth,
+                "invalidated"
+            );
+            assert!(a.cameras[0].depth.metres.iter().all(|v| v.is_nan()));
+        } else {
+            assert!(same_step(o, a), "step {t}");
+        }
+    }
+}
