@@ -21,6 +21,7 @@
 //! | [`synth`] | the only pyo3 user: embedded interpreter in the project venv, numpy batches, [`synth::SynthError`] | render, episode |
 //! | [`pose`] | the bridge rig arm + joint state → [`render::ArmSkeleton`] (joint frames with z = axis, coincident joints merged, TCP, gripper), the `[skeleton]` config table | episode, synth |
 //! | [`demo`] | `ropa demo-data`: synthetic bimanual episodes with known truth (motion, efforts, RGB-D, scene record), render-truth | synth |
+//! | [`pipeline`] | views of an episode (cameras or 2×2 tiling), training-pair export (`.npy`), `ropa augment` (producer thread → synthesis → MCAP copies, manifest, resume), report, `ropa eval` | — |
 //! | [`render`] | headless wgpu context, skeleton renderer (ropa/openpose/white), 2×2 tiling, overlay, shaded RGB + metric depth, `shaders/*.wgsl` | synth, episode, robot |
 //!
 //! Frame conventions used everywhere: transforms are named `a_from_b` (maps coordinates in frame `b`

@@ -616,7 +616,8 @@ fn produce_episode(
             record = Some(rec);
         }
         items.push(Item { step, record });
-        if jobs.len() >= aug.synth_batch || items.len() >= aug.frames_in_flight {
+        // a batch holds at most half the frames in flight: one is synthesised while the next is prepared
+        if jobs.len() >= aug.synth_batch || items.len() >= aug.frames_in_flight / 2 {
             let msg = Msg::Batch {
                 items: std::mem::take(&mut items),
                 jobs: std::mem::take(&mut jobs),
