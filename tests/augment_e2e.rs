@@ -34,7 +34,8 @@ fn venv() -> Option<PathBuf> {
 
 fn ropa() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_ropa"));
-    c.env("ROPA_LOG", "warn");
+    // several runs in parallel on two cores: one torch thread each (OpenMP spinning is far slower)
+    c.env("ROPA_LOG", "warn").env("OMP_NUM_THREADS", "1");
     c
 }
 

@@ -43,7 +43,7 @@ pub fn run(args: &AugmentArgs) -> anyhow::Result<()> {
     let (s, manifest) = run_job(&task, &options)?;
     let kept: usize = s.kept.values().sum();
     println!(
-        "augmented {} episode(s) ({} already done, {} failed): {} steps, {} k-th states replaced, {} kept{}, {} in contact; {} frames synthesised",
+        "augmented {} episode(s) ({} already done, {} failed): {} steps, {} k-th states replaced, {} kept{} ({} after an IK failure), {} in contact; {} frames synthesised",
         s.episodes_done,
         s.episodes_skipped,
         s.episodes_failed,
@@ -62,6 +62,7 @@ pub fn run(args: &AugmentArgs) -> anyhow::Result<()> {
                     .join(", ")
             )
         },
+        s.kept_ik_failed,
         s.contact_states,
         s.frames_synthesised
     );

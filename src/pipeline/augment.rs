@@ -199,6 +199,8 @@ pub struct Summary {
     pub replaced: usize,
     /// k-th states kept, by reason.
     pub kept: BTreeMap<String, usize>,
+    /// Kept k-th states whose last failed attempt was an IK failure (state or action label).
+    pub kept_ik_failed: usize,
     /// k-th states in contact (either arm).
     pub contact_states: usize,
     /// Synthesised frames (views × replaced states).
@@ -922,6 +924,9 @@ fn synthesise_batch(
                     .kept
                     .entry(rec.reason.clone().unwrap_or_default())
                     .or_default() += 1;
+                if rec.detail.contains("IK failed") {
+                    summary.kept_ik_failed += 1;
+                }
             }
             cur.records.push(rec);
         }
