@@ -535,3 +535,34 @@ fn four_cameras_tiled_are_synthesised_as_one_image_and_untiled() {
         }
     }
 }
+
+#[test]
+fn missing_model_is_a_clear_usage_error() {
+    let Some(dir) = fixture() else { return };
+    let text = std::fs::read_to_string(dir.join("task.toml"))
+        .unwrap()
+        .replace("rgb_model = \"model-rgb\"", "rgb_model = \"no-such-model\"");
+    std::fs::write(dir.join("task-missing.toml"), text).unwrap();
+    let out = ropa()
+        .current_dir(dir)
+        .args([
+            "augment",
+            "--config",
+            "task-missing.toml",
+            "--no-progress",
+            "--out",
+            "out-missing",
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("synth.rgb_model")
+            && err.contains("no-such-model")
+            && err.contains("ropa_model.json"),
+        "{err}"
+    );
+    // nothing was written
+    assert!(!dir.join("out-missing/manifest.json").exists());
+}
