@@ -62,25 +62,40 @@ fn calibration_error(err: &EpisodeError) -> bool {
 
 /// The recorded joint state of `side` at `step` as the arm model's `q` (via `task.episode_to_q`).
 pub fn step_q(task: &Task, side: Side, step: &Step) -> anyhow::Result<Vec<f64>> {
-    let arm = task.rig.arm(side);
-    let (state, map) = match side {
-        Side::Left => (&step.left, &task.episode_to_q[0]),
-        Side::Right => (&step.right, &task.episode_to_q[1]),
+    let state = match side {
+        Side::Left => &step.left,
+        Side::Right => &step.right,
     };
-    let mut q = arm.model.neutral();
-    let values = state
-        .positions
-        .iter()
-        .chain(std::iter::once(&state.gripper_position));
-    if state.positions.len() + 1 != map.len() {
+    episode_values_to_q(
+        task,
+        side,
+        &state.positions,
+        state.gripper_position,
+        "joint positions",
+    )
+}
+
+/// Arm joint values in the episode's order plus the gripper value, as the arm model's `q`; `what`
+/// names them in the error.
+pub fn episode_values_to_q(
+    task: &Task,
+    side: Side,
+    values: &[f64],
+    gripper: f64,
+    what: &str,
+) -> anyhow::Result<Vec<f64>> {
+    let arm = task.rig.arm(side);
+    let map = &task.episode_to_q[usize::from(side == Side::Right)];
+    if values.len() + 1 != map.len() {
         anyhow::bail!(
-            "{} arm: the step has {} joint positions + gripper, the config maps {}",
+            "{} arm: the step has {} {what} + gripper, the config maps {}",
             side.name(),
-            state.positions.len(),
+            values.len(),
             map.len()
         );
     }
-    for (value, &qi) in values.zip(map) {
+    let mut q = arm.model.neutral();
+    for (value, &qi) in values.iter().chain(std::iter::once(&gripper)).zip(map) {
         q[qi] = *value;
     }
     Ok(q)
@@ -122,26 +137,7 @@ pub fn run(args: &RenderSkeletonArgs) -> anyhow::Result<()> {
             .collect::<Vec<_>>()
             .join(", ")
     };
-    let cameras: Vec<Camera> = meta
-        .cameras
-        .iter()
-        .map(|c| {
-            Camera::pinhole(
-                c.width,
-                c.height,
-                [c.fx, c.fy, c.cx, c.cy],
-                c.world_from_camera,
-            )
-        })
-        .collect();
-    for (c, cam) in meta.cameras.iter().zip(&cameras) {
-        cam.validate().map_err(|e| {
-            UsageError(format!(
-                "missing camera calibration: camera {:?}: {e}",
-                c.name
-            ))
-        })?;
-    }
+    let cameras: Vec<Camera> = crate::pipeline::views::render_cameras(&meta)?;
     let tiled = args.tiled || (args.camera.is_none() && sk.tiled);
     // which cameras, by index into meta.cameras
     let views: Vec<usize> = if tiled {

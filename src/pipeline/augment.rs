@@ -332,30 +332,17 @@ pub fn synthesis_seed(base: u64, episode: usize, step: usize) -> u64 {
 
 /// Model joint vector of a recorded action.
 fn action_q(task: &Task, side: Side, step: &Step) -> anyhow::Result<Vec<f64>> {
-    let arm = task.rig.arm(side);
-    let (state, map) = match side {
-        Side::Left => (&step.left, &task.episode_to_q[0]),
-        Side::Right => (&step.right, &task.episode_to_q[1]),
+    let a = match side {
+        Side::Left => &step.left.action,
+        Side::Right => &step.right.action,
     };
-    let mut q = arm.model.neutral();
-    let a = &state.action;
-    if a.joint_positions.len() + 1 != map.len() {
-        anyhow::bail!(
-            "{} arm: the action has {} joint targets + gripper, the config maps {}",
-            side.name(),
-            a.joint_positions.len(),
-            map.len()
-        );
-    }
-    for (v, &qi) in a
-        .joint_positions
-        .iter()
-        .chain(std::iter::once(&a.gripper))
-        .zip(map)
-    {
-        q[qi] = *v;
-    }
-    Ok(q)
+    crate::cli::render_skeleton::episode_values_to_q(
+        task,
+        side,
+        &a.joint_positions,
+        a.gripper,
+        "action joint targets",
+    )
 }
 
 /// Write model joint vectors `q`, `action` back into a step's arm state (episode joint order).

@@ -45,26 +45,8 @@ impl Views {
             ))
             .into());
         }
-        let render: Vec<Camera> = meta
-            .cameras
-            .iter()
-            .map(|c| {
-                Camera::pinhole(
-                    c.width,
-                    c.height,
-                    [c.fx, c.fy, c.cx, c.cy],
-                    c.world_from_camera,
-                )
-            })
-            .collect();
-        for (name, cam) in names.iter().zip(&render) {
-            cam.validate().map_err(|e| {
-                UsageError(format!(
-                    "{}: missing camera calibration: camera {name:?}: {e}",
-                    file.display()
-                ))
-            })?;
-        }
+        let render =
+            render_cameras(meta).map_err(|e| UsageError(format!("{}: {e}", file.display())))?;
         let cameras: Vec<usize> = if sk.tiled {
             let order: Vec<String> = if sk.tile_order.is_empty() {
                 names.iter().take(4).cloned().collect()
@@ -277,6 +259,29 @@ impl Views {
                 .collect()
         }
     }
+}
+
+/// The render camera of each episode camera (pinhole from CameraInfo, pose from tf_static), each
+/// checked; the error names the camera.
+pub fn render_cameras(meta: &EpisodeMeta) -> Result<Vec<Camera>, UsageError> {
+    meta.cameras
+        .iter()
+        .map(|c| {
+            let cam = Camera::pinhole(
+                c.width,
+                c.height,
+                [c.fx, c.fy, c.cx, c.cy],
+                c.world_from_camera,
+            );
+            cam.validate().map_err(|e| {
+                UsageError(format!(
+                    "missing camera calibration: camera {:?}: {e}",
+                    c.name
+                ))
+            })?;
+            Ok(cam)
+        })
+        .collect()
 }
 
 /// Four depth images of one size tiled 2×2 in quadrant order (row-major).
