@@ -139,8 +139,13 @@ impl McapFile {
         }
         let n = usize::try_from(len)
             .map_err(|_| self.mcap_error(format!("record of {len} bytes is too large")))?;
-        buf.clear();
-        buf.resize(n, 0);
+        // read_exact_at overwrites all n bytes, so only newly grown space needs initialising (no
+        // memset of every chunk when the buffer is reused)
+        if buf.len() >= n {
+            buf.truncate(n);
+        } else {
+            buf.resize(n, 0);
+        }
         self.file
             .read_exact_at(buf, offset)
             .map_err(|source| EpisodeError::Io {
