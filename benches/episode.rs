@@ -244,6 +244,21 @@ fn read_hwm() -> u64 {
         .unwrap_or(0)
 }
 
+/// CPU seconds (user + system) this process has used so far, all threads (from /proc/self/stat, in
+/// clock ticks of 10 ms).
+fn cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    // fields after the parenthesised command name; utime and stime are fields 14 and 15
+    let rest = stat.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
+    let f: Vec<f64> = rest
+        .split_whitespace()
+        .skip(11)
+        .take(2)
+        .filter_map(|v| v.parse().ok())
+        .collect();
+    f.iter().sum::<f64>() / 100.0
+}
+
 fn bench(c: &mut Criterion) {
     let mb: u64 = std::env::var("ROPA_BENCH_MB")
         .ok()
@@ -267,19 +282,21 @@ fn bench(c: &mut Criterion) {
     let hwm_small = read_hwm();
     let small_s = t.elapsed().as_secs_f64();
     reset_hwm();
-    let t = Instant::now();
+    let (t, cpu) = (Instant::now(), cpu_seconds());
     let steps = decode_all(&big, threads);
     let dt = t.elapsed().as_secs_f64();
+    let decode_cpu = cpu_seconds() - cpu;
     let hwm_big = read_hwm();
     reset_hwm();
-    let t = Instant::now();
+    let (t, cpu) = (Instant::now(), cpu_seconds());
     let raw = raw_zstd(&big, &ranges, threads);
     let zt = t.elapsed().as_secs_f64();
+    let raw_cpu = cpu_seconds() - cpu;
     let t = Instant::now();
     raw_zstd(&big, &ranges, 1);
     let zt1 = t.elapsed().as_secs_f64();
     eprintln!(
-        "episode bench: {} MB file, {steps} steps, {threads} threads\n  ropa decode  {:.0} MB/s of file, {:.1} steps/s ({dt:.2} s)\n  raw zstd     {:.0} MB/s of file on {threads} threads ({:.0} MB/s decompressed), {:.0} MB/s on 1 thread\n  ratio ropa / raw zstd = {:.2}\n  peak RSS (VmHWM): {} MB reading {} MB ({steps_small} steps, {small_s:.2} s), {} MB reading {} MB",
+        "episode bench: {} MB file, {steps} steps, {threads} threads\n  ropa decode  {:.0} MB/s of file, {:.1} steps/s ({dt:.2} s, {decode_cpu:.2} CPU s)\n  raw zstd     {:.0} MB/s of file on {threads} threads ({:.0} MB/s decompressed; {zt:.2} s, {raw_cpu:.2} CPU s), {:.0} MB/s on 1 thread\n  ratio ropa / raw zstd = {:.2}\n  peak RSS (VmHWM): {} MB reading {} MB ({steps_small} steps, {small_s:.2} s), {} MB reading {} MB",
         len >> 20,
         len as f64 / 1e6 / dt,
         steps as f64 / dt,
