@@ -15,11 +15,14 @@ use std::process::Command;
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
+use nalgebra::{IsometryMatrix3, Quaternion, Translation3, UnitQuaternion};
+
 use ropa::cli::config::Task;
 use ropa::cli::render_skeleton::step_q;
 use ropa::episode::read_episode;
 use ropa::pipeline::augment::{EpisodeProvenance, Manifest};
 use ropa::robot::rig::Side;
+use ropa::robot::RobotData;
 
 fn venv() -> Option<PathBuf> {
     match std::env::var_os("ROPA_VENV") {
@@ -188,6 +191,34 @@ fn augmented_copies_change_exactly_the_replaced_states() {
                                 "step {t}: joint state is not the IK solution"
                             );
                         }
+                        // and that solution reaches the recorded perturbation: FK(q̃) = Δ_world · FK(q)
+                        let rig_arm = task.rig.arm(side);
+                        let mut data = RobotData::new(&rig_arm.model);
+                        let i = usize::from(side == Side::Right);
+                        let before = rig_arm
+                            .world_from_tcp(&mut data, &rec.original_q[i])
+                            .unwrap();
+                        let after = rig_arm.world_from_tcp(&mut data, &q).unwrap();
+                        let d = arm.delta_in_world;
+                        let delta = IsometryMatrix3::from_parts(
+                            Translation3::new(d[0], d[1], d[2]),
+                            UnitQuaternion::from_quaternion(Quaternion::new(
+                                d[6], d[3], d[4], d[5],
+                            ))
+                            .to_rotation_matrix(),
+                        );
+                        let expected = delta * before;
+                        let dp = (after.translation.vector - expected.translation.vector).norm();
+                        let dr = UnitQuaternion::from_rotation_matrix(
+                            &(after.rotation.inverse() * expected.rotation),
+                        )
+                        .angle();
+                        assert!(
+                            dp < 1e-5 && dr < 1e-5,
+                            "step {t} {}: FK of the written joints is {dp:.2e} m / {dr:.2e} rad \
+                             from the recorded perturbation",
+                            side.name()
+                        );
                         // label mode recover: the arm targets stay the recorded ones
                         let (so, sa) = match side {
                             Side::Left => (&o.left, &a.left),
