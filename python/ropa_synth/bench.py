@@ -1,6 +1,8 @@
 """Throughput benchmark: ``python -m ropa_synth.bench --preset tiny`` (this CPU) or ``--preset sd21`` (GPU).
 
 * ``tiny``: the small models of the tests (both kinds, both schedulers), images/s on this machine;
+* ``--model DIR``: a model directory written by ``ropa train-controlnet`` (e.g. the shipped demo model
+  ``assets/models/demo-rgb``) at its training resolution, with the default steps of ``configs/demo.toml``;
 * ``sd21``: Stable Diffusion 2.1-sized networks with random weights built from configs (UNet of about 865 M
   parameters: block_out_channels (320, 640, 1280, 1280), cross_attention_dim 1024, attention_head_dim
   (5, 10, 20, 20), linear projections; ControlNet ``from_unet`` with 6 condition channels; SD's VAE; a
@@ -26,6 +28,8 @@ from ropa_synth.models import (
     _scheduler_config,
     build_tiny,
     build_tiny_tokenizer,
+    load_run,
+    run_training_info,
 )
 from ropa_synth.pipelines import SampleConfig, prepare, synthesise_rgb
 
@@ -98,11 +102,19 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=None)
     parser.add_argument("--size", type=int, default=None)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--model", default=None, help="a trained model directory (overrides --preset and --kinds)")
     parser.add_argument("--kinds", default="controlnet,concat")
     parser.add_argument("--schedulers", default="ddim,dpmsolver++")
     args = parser.parse_args()
-    for kind in args.kinds.split(","):
-        if args.preset == "tiny":
+    kinds = [None] if args.model else args.kinds.split(",")
+    for kind in kinds:
+        preset = f"model:{args.model}" if args.model else args.preset
+        if args.model:
+            models = load_run(args.model)
+            kind = models.config.kind
+            trained = run_training_info(args.model).get("resolution", 64)
+            size, steps, batch = args.size or int(trained), args.steps or 20, args.batch or 8
+        elif args.preset == "tiny":
             models = build_tiny(ModelConfig(kind=kind, tiny=TinyConfig()))
             size, steps, batch = args.size or 32, args.steps or 20, args.batch or 8
         else:
@@ -113,7 +125,7 @@ def main() -> None:
         for scheduler in args.schedulers.split(","):
             seconds, ips = bench(models, size, steps, batch, scheduler, args.repeats)
             print(
-                f"preset={args.preset} kind={kind} scheduler={scheduler} size={size} steps={steps} batch={batch} "
+                f"preset={preset} kind={kind} scheduler={scheduler} size={size} steps={steps} batch={batch} "
                 f"device={dev} dtype={dtype} threads={torch.get_num_threads()} seconds={seconds:.3f} images_per_s={ips:.3f}",
                 flush=True,
             )
