@@ -31,7 +31,8 @@ from ropa_synth.models import (
     load_run,
     run_training_info,
 )
-from ropa_synth.pipelines import SampleConfig, prepare, synthesise_rgb
+from ropa_synth.depth import DepthRange
+from ropa_synth.pipelines import SampleConfig, prepare, synthesise_depth, synthesise_rgb
 
 
 def build_sd21_sized(kind: str = "controlnet") -> SynthModels:
@@ -81,12 +82,24 @@ def bench(models: SynthModels, size: int, steps: int, batch: int, scheduler: str
     rng = np.random.default_rng(0)
     img = rng.integers(0, 256, (batch, size, size, 3), dtype=np.uint8)
     cfg = SampleConfig(scheduler=scheduler, steps=steps, batch_size=batch)
-    synthesise_rgb(models, img[:1], img[:1], ["lift the ball"], SampleConfig(scheduler=scheduler, steps=1, batch_size=1))  # warm-up
+    if models.config.task == "depth":
+        # a depth model (task "depth"): source depth colormap + target RGB and skeleton, img2img at 0.8
+        depth = rng.uniform(0.5, 2.0, (batch, size, size)).astype(np.float32)
+        cfg = SampleConfig(scheduler=scheduler, steps=steps, batch_size=batch, strength=0.8)
+
+        def run(n: int, c: SampleConfig) -> None:
+            synthesise_depth(models, depth[:n], img[:n], img[:n], ["lift the ball"] * n, DepthRange(0.3, 5.5), c)
+    else:
+
+        def run(n: int, c: SampleConfig) -> None:
+            synthesise_rgb(models, img[:n], img[:n], ["lift the ball"] * n, c)
+
+    run(1, SampleConfig(scheduler=scheduler, steps=1, batch_size=1))  # warm-up
     if torch.cuda.is_available():
         torch.cuda.synchronize()
     start = time.perf_counter()
     for _ in range(repeats):
-        synthesise_rgb(models, img, img, ["lift the ball"] * batch, cfg)
+        run(batch, cfg)
     if torch.cuda.is_available():
         torch.cuda.synchronize()
     seconds = (time.perf_counter() - start) / repeats
