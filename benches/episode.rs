@@ -6,7 +6,8 @@
 //! * `ropa_decode`: `EpisodeReader` over all steps on all cores (MB/s of file, steps/s);
 //! * `raw_zstd`: positioned reads + zstd decompression of the same chunks on the same threads;
 //! * peak RSS (VmHWM, reset through /proc/self/clear_refs) reading a small and the large file.
-//!   Compare with `benches/mcap_python_baseline.py FILE` (mcap-ros2-support).
+//! * the Python reader (`benches/mcap_python_baseline.py FILE`, mcap-ros2-support) on the same file
+//!   in the same run, when `ROPA_VENV` names the project venv (`make bench` sets it).
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use std::io::{Read, Seek};
@@ -259,6 +260,36 @@ fn cpu_seconds() -> f64 {
     f.iter().sum::<f64>() / 100.0
 }
 
+/// The Python reader (`benches/mcap_python_baseline.py`, mcap-ros2-support) on the same file in the
+/// same run, when the project venv is known (`ROPA_VENV`, as `make bench` sets it).
+fn python_baseline(file: &Path, ropa_mb_s: f64) {
+    let Some(venv) = std::env::var_os("ROPA_VENV") else {
+        eprintln!("  python baseline skipped: ROPA_VENV is not set (run `make bench`)");
+        return;
+    };
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/mcap_python_baseline.py");
+    let out = std::process::Command::new(Path::new(&venv).join("bin/python"))
+        .arg(script)
+        .arg(file)
+        .output()
+        .unwrap();
+    let line = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "python baseline failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let python_mb_s: f64 = line
+        .split_whitespace()
+        .find_map(|w| w.parse().ok())
+        .unwrap();
+    eprintln!(
+        "  {}  ropa / python = {:.1}x",
+        line.trim(),
+        ropa_mb_s / python_mb_s
+    );
+}
+
 fn bench(c: &mut Criterion) {
     let mb: u64 = std::env::var("ROPA_BENCH_MB")
         .ok()
@@ -309,6 +340,8 @@ fn bench(c: &mut Criterion) {
         hwm_big >> 10,
         len >> 20,
     );
+
+    python_baseline(&big, len as f64 / 1e6 / dt);
 
     let mut g = c.benchmark_group("episode");
     g.sample_size(10);
