@@ -367,6 +367,16 @@ def check_no_pickle(path: Path) -> None:
             )
 
 
+def _quiet_loading() -> None:
+    """No per-file "Loading weights" progress bars from transformers/diffusers: ropa's own progress bars
+    and messages say what is happening, and the bars of a local load only clutter the log."""
+    import diffusers.utils.logging as diffusers_logging
+    import transformers.utils.logging as transformers_logging
+
+    diffusers_logging.disable_progress_bar()
+    transformers_logging.disable_progress_bar()
+
+
 def load_component(cls: Any, path: Path, what: str) -> torch.nn.Module:
     """Load a diffusers/transformers model from a local directory or a single ``.safetensors`` file."""
     from safetensors.torch import load_file
@@ -378,6 +388,7 @@ def load_component(cls: Any, path: Path, what: str) -> torch.nn.Module:
         if not any(path.glob("*.safetensors")):
             raise ModelError(f"{path}: no *.safetensors weights for the {what}")
         try:
+            _quiet_loading()
             return cls.from_pretrained(str(path), use_safetensors=True, local_files_only=True)
         except Exception as err:  # re-raised with the path and the component named
             raise ModelError(f"{path}: could not load the {what}: {err}") from err
