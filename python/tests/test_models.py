@@ -62,7 +62,7 @@ def test_single_file_safetensors_component(tmp_path):
         assert torch.equal(a, b), k
 
 
-@pytest.mark.skipif(os.environ.get("ROPA_BIG_TESTS") != "1", reason="needs ~6 GB and minutes; set ROPA_BIG_TESTS=1")
+@pytest.mark.skipif(os.environ.get("ROPA_BIG_TESTS") != "1", reason="needs ~9 GB of RAM and about a minute on 2 cores; set ROPA_BIG_TESTS=1")
 def test_sd21_sized_models_one_step_at_512():
     from ropa_synth.bench import build_sd21_sized
     from ropa_synth.pipelines import SampleConfig, prepare, synthesise_rgb
