@@ -13,8 +13,9 @@ if [ -z "${XDG_RUNTIME_DIR:-}" ] || [ ! -d "${XDG_RUNTIME_DIR}" ]; then
   export XDG_RUNTIME_DIR
   trap 'rm -rf "$XDG_RUNTIME_DIR"' EXIT
 fi
-# two cores: one torch thread is faster than OpenMP threads contending with the renderer
-export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
+# torch uses every core unless OMP_NUM_THREADS says otherwise: on this project's 2-core machine the demo's
+# augment took 59.5 s with two torch threads and 81.6 s with one (same figures from ropa eval); set
+# OMP_NUM_THREADS=1 when other jobs share the cores, where OpenMP threads spin against them
 echo "== ropa demo-data --out $DATA"
 "$ROPA" demo-data --out "$DATA"
 # the demo's own output of an earlier run (never a user's directory: only one holding ropa's manifest)
