@@ -1296,83 +1296,55 @@ fn rgb_from_compressed(msg: &CompressedImageMsg<'_>) -> Result<RgbImage, FieldEr
     })
 }
 
-/// A row of 16-bit millimetres as metres (0 = no reading → NaN), written in blocks of 16 pixels
-/// converted in registers: this loop vectorises, where `extend` over a per-pixel `map` stayed scalar
-/// (a division per pixel, 10 % of the decode time of a four-camera RGB-D episode).
-fn millimetres_to_metres(row: &[u8], big: bool, out: &mut Vec<f32>) {
-    fn metres(v: u16) -> f32 {
-        let m = f32::from(v) / 1000.0;
-        if v == 0 {
-            f32::NAN
-        } else {
-            m
-        }
-    }
-    let read = if big {
-        u16::from_be_bytes
+/// Metres from one 16UC1 pixel (millimetres; 0 = no reading → NaN).
+fn millimetres(v: u16) -> f32 {
+    let m = f32::from(v) / 1000.0;
+    if v == 0 {
+        f32::NAN
     } else {
-        u16::from_le_bytes
-    };
-    let mut blocks = row.chunks_exact(32);
-    for b in &mut blocks {
-        let block: [f32; 16] = if big {
-            std::array::from_fn(|i| metres(u16::from_be_bytes([b[2 * i], b[2 * i + 1]])))
-        } else {
-            std::array::from_fn(|i| metres(u16::from_le_bytes([b[2 * i], b[2 * i + 1]])))
-        };
-        out.extend_from_slice(&block);
+        m
     }
-    out.extend(
-        blocks
-            .remainder()
-            .chunks_exact(2)
-            .map(|p| metres(read([p[0], p[1]]))),
-    );
 }
 
-/// A row of 32-bit float metres (0, NaN and ±inf → NaN), in blocks as [`millimetres_to_metres`].
-fn float_metres(row: &[u8], big: bool, out: &mut Vec<f32>) {
-    fn valid(v: f32) -> f32 {
-        if v.is_finite() && v != 0.0 {
-            v
-        } else {
-            f32::NAN
-        }
-    }
-    let read = if big {
-        f32::from_be_bytes
+/// Metres from one 32FC1 pixel (0, NaN and ±inf → NaN).
+fn float_metre(v: f32) -> f32 {
+    if v.is_finite() && v != 0.0 {
+        v
     } else {
-        f32::from_le_bytes
-    };
-    let mut blocks = row.chunks_exact(64);
+        f32::NAN
+    }
+}
+
+/// Convert a row of `P`-byte pixels with `pixel`, 16 pixels at a time in registers: this loop vectorises,
+/// where `extend` over a per-pixel `map` stayed scalar (one division per pixel, reloading a captured
+/// byte-order flag: 10 % of the decode time of a four-camera RGB-D episode). `pixel` is chosen per byte
+/// order by the caller, so no flag is read inside the loop.
+fn convert_row<const P: usize>(row: &[u8], out: &mut Vec<f32>, pixel: impl Fn([u8; P]) -> f32) {
+    let bytes = |p: &[u8]| -> [u8; P] { std::array::from_fn(|k| p[k]) };
+    let mut blocks = row.chunks_exact(16 * P);
     for b in &mut blocks {
-        let block: [f32; 16] = if big {
-            std::array::from_fn(|i| {
-                valid(f32::from_be_bytes([
-                    b[4 * i],
-                    b[4 * i + 1],
-                    b[4 * i + 2],
-                    b[4 * i + 3],
-                ]))
-            })
-        } else {
-            std::array::from_fn(|i| {
-                valid(f32::from_le_bytes([
-                    b[4 * i],
-                    b[4 * i + 1],
-                    b[4 * i + 2],
-                    b[4 * i + 3],
-                ]))
-            })
-        };
+        let block: [f32; 16] = std::array::from_fn(|i| pixel(bytes(&b[i * P..(i + 1) * P])));
         out.extend_from_slice(&block);
     }
-    out.extend(
-        blocks
-            .remainder()
-            .chunks_exact(4)
-            .map(|p| valid(read([p[0], p[1], p[2], p[3]]))),
-    );
+    out.extend(blocks.remainder().chunks_exact(P).map(|p| pixel(bytes(p))));
+}
+
+/// A row of 16UC1 pixels as metres.
+fn millimetres_to_metres(row: &[u8], big: bool, out: &mut Vec<f32>) {
+    if big {
+        convert_row(row, out, |p| millimetres(u16::from_be_bytes(p)));
+    } else {
+        convert_row(row, out, |p| millimetres(u16::from_le_bytes(p)));
+    }
+}
+
+/// A row of 32FC1 pixels as metres.
+fn float_metres(row: &[u8], big: bool, out: &mut Vec<f32>) {
+    if big {
+        convert_row(row, out, |p| float_metre(f32::from_be_bytes(p)));
+    } else {
+        convert_row(row, out, |p| float_metre(f32::from_le_bytes(p)));
+    }
 }
 
 fn depth_from_image(msg: &ImageMsg<'_>) -> Result<DepthImage, FieldError> {
@@ -1402,43 +1374,56 @@ mod tests {
     #![allow(clippy::unwrap_used)]
     use super::{float_metres, millimetres_to_metres};
 
-    /// The block conversions give, bit for bit, the per-pixel definition: both byte orders, rows whose
-    /// length is not a multiple of the block, zeros and non-finite values.
+    type Convert = fn(&[u8], bool, &mut Vec<f32>);
+
+    /// `convert` of `values` (encoded by `encode` in either byte order, in prefixes of every length in
+    /// `lens`, appended after an existing value) equals `reference` pixel by pixel, bit for bit.
+    fn check<T: Copy, const P: usize>(
+        values: &[T],
+        encode: fn(T, bool) -> [u8; P],
+        convert: Convert,
+        reference: fn(T) -> f32,
+        lens: &[usize],
+    ) {
+        let want: Vec<u32> = values.iter().map(|&v| reference(v).to_bits()).collect();
+        for big in [false, true] {
+            let bytes: Vec<u8> = values.iter().flat_map(|&v| encode(v, big)).collect();
+            for &len in lens {
+                let mut out = vec![7.0];
+                convert(&bytes[..P * len], big, &mut out);
+                let got: Vec<u32> = out[1..].iter().map(|v| v.to_bits()).collect();
+                assert_eq!(got, want[..len], "big-endian {big}, {len} pixels");
+            }
+        }
+    }
+
+    /// The block conversions give the per-pixel definition: both byte orders, rows whose length is not
+    /// a multiple of the block, zeros and non-finite values.
     #[test]
     fn depth_rows_match_the_per_pixel_definition() {
         let mm: Vec<u16> = (0..157u16)
             .map(|i| if i % 11 == 0 { 0 } else { i * 397 })
             .chain([1, 65535, 0])
             .collect();
-        let want: Vec<u32> = mm
-            .iter()
-            .map(|&v| {
+        check(
+            &mm,
+            |v, big| {
+                if big {
+                    v.to_be_bytes()
+                } else {
+                    v.to_le_bytes()
+                }
+            },
+            millimetres_to_metres,
+            |v| {
                 if v == 0 {
                     f32::NAN
                 } else {
                     f32::from(v) / 1000.0
                 }
-                .to_bits()
-            })
-            .collect();
-        for big in [false, true] {
-            let bytes: Vec<u8> = mm
-                .iter()
-                .flat_map(|v| {
-                    if big {
-                        v.to_be_bytes()
-                    } else {
-                        v.to_le_bytes()
-                    }
-                })
-                .collect();
-            for len in [0, 1, 15, 16, 17, 33, mm.len()] {
-                let mut out = vec![7.0];
-                millimetres_to_metres(&bytes[..2 * len], big, &mut out);
-                let got: Vec<u32> = out[1..].iter().map(|v| v.to_bits()).collect();
-                assert_eq!(got, want[..len], "16UC1 big-endian {big}, {len} pixels");
-            }
-        }
+            },
+            &[0, 1, 15, 16, 17, 33, mm.len()],
+        );
         let m: Vec<f32> = (0..70)
             .map(|i| match i % 9 {
                 0 => 0.0,
@@ -1448,34 +1433,24 @@ mod tests {
                 _ => i as f32 * 0.037,
             })
             .collect();
-        let want: Vec<u32> = m
-            .iter()
-            .map(|&v| {
+        check(
+            &m,
+            |v, big| {
+                if big {
+                    v.to_be_bytes()
+                } else {
+                    v.to_le_bytes()
+                }
+            },
+            float_metres,
+            |v| {
                 if v.is_finite() && v != 0.0 {
                     v
                 } else {
                     f32::NAN
                 }
-                .to_bits()
-            })
-            .collect();
-        for big in [false, true] {
-            let bytes: Vec<u8> = m
-                .iter()
-                .flat_map(|v| {
-                    if big {
-                        v.to_be_bytes()
-                    } else {
-                        v.to_le_bytes()
-                    }
-                })
-                .collect();
-            for len in [0, 5, 16, 31, m.len()] {
-                let mut out = Vec::new();
-                float_metres(&bytes[..4 * len], big, &mut out);
-                let got: Vec<u32> = out.iter().map(|v| v.to_bits()).collect();
-                assert_eq!(got, want[..len], "32FC1 big-endian {big}, {len} pixels");
-            }
-        }
+            },
+            &[0, 5, 16, 31, m.len()],
+        );
     }
 }
