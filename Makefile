@@ -22,7 +22,7 @@ export ROPA_VENV
 # --enable-shared, so libpython3.11.so exists; build.rs sets an rpath to it).
 export PYO3_PYTHON := $(ROPA_VENV)/bin/python
 
-.PHONY: help demo test sysdeps venv build check fmt bench bench-pyrender bench-perturb-baseline contact-sweep fuzz faults clean-venv
+.PHONY: help demo test sysdeps venv build check fmt bench bench-pyrender bench-perturb-baseline contact-sweep fuzz faults test-slurm test-ray test-devices test-cluster clean-venv
 
 help:
 	@echo "make demo   - set up and run ropa on the bundled demo"
@@ -32,6 +32,10 @@ help:
 	@echo "make bench-perturb-baseline - the D-CODA-style scipy + roboticstoolbox baseline for the perturb bench (own venv)"
 	@echo "make fuzz   - 1,000,000 mutated inputs per reader (MCAP, URDF, task config) and 5,000,000 CDR messages"
 	@echo "make faults - the long fault-injection run (kill -9 at random moments, write failures) of ropa augment"
+	@echo "make test-slurm - a one-node Slurm cluster (installed and started here, root or sudo): the demo in 4 array tasks, one requeued mid-run, merged = one run"
+	@echo "make test-ray - a local Ray cluster (own venv): the demo in 4 shards, one failing once, merged = one run"
+	@echo "make test-devices - ropa augment --devices 0,1 (one shard process per device, then merge) = one run"
+	@echo "make test-cluster - all three"
 	@echo "make contact-sweep - contact detection with the defaults on the twin and on MuJoCo episodes: the F1 / onset table"
 	@echo "virtual environment: $(ROPA_VENV)"
 
@@ -116,6 +120,26 @@ faults: sysdeps venv
 # episodes at 20 and 50 Hz (tests/contact_defaults.rs prints the table; about 10 minutes)
 contact-sweep: sysdeps venv
 	ROPA_VENV="$(ROPA_VENV)" $(CARGO) test --locked --test contact_defaults -- --ignored --nocapture --test-threads 1
+
+# scale-out (scripts/cluster_test.sh): the demo sharded and merged must equal one run byte for byte
+test-slurm: sysdeps venv build
+	./scripts/cluster_test.sh slurm
+
+# the Ray launcher's own environment (scripts/ray-requirements.txt: Ray only), built like the pyrender one
+RAY_REQ_HASH := $(shell sha256sum scripts/ray-requirements.txt | cut -c1-16)
+RAY_VENV ?= $(ROPA_CACHE)/venv-ray-$(RAY_REQ_HASH)
+test-ray: sysdeps venv build
+	@if [ "$$(cat "$(RAY_VENV)/.ropa-requirements-ok" 2>/dev/null || true)" != "$(RAY_REQ_HASH)" ]; then \
+	  rm -rf "$(RAY_VENV)"; $(PYTHON) -m venv "$(RAY_VENV)"; \
+	  "$(RAY_VENV)/bin/python" -m pip install --quiet -r scripts/ray-requirements.txt; \
+	  echo "$(RAY_REQ_HASH)" > "$(RAY_VENV)/.ropa-requirements-ok"; \
+	fi
+	RAY_VENV="$(RAY_VENV)" ./scripts/cluster_test.sh ray
+
+test-devices: sysdeps venv build
+	./scripts/cluster_test.sh devices
+
+test-cluster: test-devices test-ray test-slurm
 
 demo: sysdeps venv build
 	./scripts/demo.sh

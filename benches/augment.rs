@@ -46,6 +46,7 @@ fn bench(c: &mut Criterion) {
                     out: out.clone(),
                     resume: false,
                     progress: false,
+                    shard: None,
                 },
             )
             .unwrap();

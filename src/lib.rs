@@ -15,7 +15,7 @@
 //! | module | owns | may import |
 //! |---|---|---|
 //! | [`cli`] | flags (clap) → calls; exit codes; nothing else | everything |
-//! | [`pipeline`] | the jobs as one-way chains of stage files with typed records: contact stage, `ropa augment` (produce → synthesise → write, manifest, resume), report, `ropa eval`, training-pair export, views of an episode | task, demo, contact, perturb, pose, render, synth, episode, robot, camera |
+//! | [`pipeline`] | the jobs as one-way chains of stage files with typed records: contact stage, `ropa augment` (produce → synthesise → write, manifest, resume, shards), `ropa merge`, Slurm scripts and `--devices`, report, `ropa eval`, training-pair export, views of an episode | task, demo, contact, perturb, pose, render, synth, episode, robot, camera |
 //! | [`demo`] | `ropa demo-data`: synthetic bimanual episodes with known truth (motion, efforts, RGB-D, scene record), render-truth | task, render, episode, robot, camera |
 //! | [`task`] | the validated task config ([`task::Task`]), one [`task::JointMap`], the usage/config error type, atomic file output, seed derivation | contact, perturb, pose, episode, robot |
 //! | [`contact`] | torque residuals (RNEA + friction + AR) and the per-arm contact detector, its `[contact]` table | robot |

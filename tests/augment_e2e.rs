@@ -846,8 +846,53 @@ fn a_lab_bag_is_copied_faithfully() {
         String::from_utf8_lossy(&made.stderr)
     );
     std::fs::write(dir.join("task.toml"), lab_task(&dir)).unwrap();
+    // the whole task checked against the bag: bases from its /tf_static, the gripper map over every step
+    let check = ropa()
+        .args(["robot", "check", "--config"])
+        .arg(dir.join("task.toml"))
+        .arg("--episode")
+        .arg(&bag)
+        .output()
+        .unwrap();
+    assert!(
+        check.status.success(),
+        "{}",
+        String::from_utf8_lossy(&check.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&check.stdout).unwrap();
+    assert_eq!(
+        report["episode"]["bases"],
+        serde_json::json!(["bag", "bag"])
+    );
+    std::fs::write(
+        dir.join("wrong-gripper.toml"),
+        lab_task(&dir).replace("robotiq_2f85_finger_joint", "robotiq_2f85_opening_m"),
+    )
+    .unwrap();
+    let wrong = ropa()
+        .args(["robot", "check", "--config"])
+        .arg(dir.join("wrong-gripper.toml"))
+        .arg("--episode")
+        .arg(&bag)
+        .output()
+        .unwrap();
+    assert_eq!(wrong.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&wrong.stderr).contains("rig.left.gripper"));
     let before = std::fs::read(&bag).unwrap();
-    let out = augment(&dir, "out", false);
+    // without ROPA_VENV: the binary finds the environment it was built with
+    let out = ropa()
+        .env_remove("ROPA_VENV")
+        .current_dir(&dir)
+        .args([
+            "augment",
+            "--config",
+            "task.toml",
+            "--no-progress",
+            "--out",
+            "out",
+        ])
+        .output()
+        .unwrap();
     assert!(
         out.status.success(),
         "{}\n{}",
@@ -1124,4 +1169,315 @@ fn fault_disk_full_then_resume() {
     assert!(remount, "remount failed");
     assert!(ok, "{}", String::from_utf8_lossy(&resumed.stderr));
     same_outputs(reference, &dir.join("out-fault-full-copy"));
+}
+
+fn ok_output(o: &std::process::Output) -> String {
+    assert!(
+        o.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn merge(dir: &Path, out: &str, shards: &[&str]) -> std::process::Output {
+    let mut c = ropa();
+    c.current_dir(dir)
+        .args(["merge", "--out", out])
+        .args(shards);
+    c.output().unwrap()
+}
+
+/// Every file of `a` but timing.json is in `b` with the same bytes, and the other way round.
+fn same_tree(a: &Path, b: &Path) {
+    fn files(root: &Path, dir: &Path, acc: &mut Vec<String>) {
+        for e in std::fs::read_dir(dir).unwrap().flatten() {
+            if e.path().is_dir() {
+                files(root, &e.path(), acc);
+            } else {
+                acc.push(
+                    e.path()
+                        .strip_prefix(root)
+                        .unwrap()
+                        .to_string_lossy()
+                        .into_owned(),
+                );
+            }
+        }
+    }
+    let (mut fa, mut fb) = (Vec::new(), Vec::new());
+    files(a, a, &mut fa);
+    files(b, b, &mut fb);
+    fa.retain(|f| f != "timing.json");
+    fb.retain(|f| f != "timing.json");
+    fa.sort();
+    fb.sort();
+    assert_eq!(fa, fb, "file lists of {} and {}", a.display(), b.display());
+    for f in &fa {
+        assert!(
+            std::fs::read(a.join(f)).unwrap() == std::fs::read(b.join(f)).unwrap(),
+            "{f} differs between {} and {}",
+            a.display(),
+            b.display()
+        );
+    }
+}
+
+/// `--shard I/4` runs one after another, then `ropa merge`: the same files as one run, byte for byte
+/// (manifest, report and contact sheet included; `timing.json` records wall times and is the one
+/// file that differs). `--shard auto` reads a Slurm array's variables. A missing, duplicated,
+/// partial or foreign shard is refused naming it, and a shard refuses `--resume` as another shard.
+/// The job-array and merge scripts of `ropa slurm`, run by bash with a Slurm task's variables, and
+/// `ropa augment --devices 0,1` give the same output too (the real Slurm and Ray clusters:
+/// `make test-slurm`, `make test-ray`).
+#[test]
+fn four_shards_merged_equal_one_run() {
+    let Some(_) = reference() else { return };
+    let dir = fixture().unwrap();
+    let data = dir.join("shard-data");
+    copy_dir(&dir.join("data"), &data);
+    // three episodes over four shards: one shard is empty
+    std::fs::copy(data.join("episode_0001.mcap"), data.join("b_third.mcap")).unwrap();
+    let text = std::fs::read_to_string(dir.join("task.toml"))
+        .unwrap()
+        .replace("path = \"data\"", "path = \"shard-data\"");
+    std::fs::write(dir.join("task-shard.toml"), text).unwrap();
+    for d in [
+        "out-shard-one",
+        "out-shard-0",
+        "out-shard-1",
+        "out-shard-2",
+        "out-shard-3",
+        "out-merged",
+    ] {
+        let _ = std::fs::remove_dir_all(dir.join(d));
+    }
+    ok_output(&augment_with(
+        dir,
+        "task-shard.toml",
+        "out-shard-one",
+        false,
+    ));
+    let mut owned = 0;
+    for i in 0..4 {
+        let mut c = ropa();
+        c.current_dir(dir).args([
+            "augment",
+            "--config",
+            "task-shard.toml",
+            "--no-progress",
+            "--out",
+            &format!("out-shard-{i}"),
+        ]);
+        if i == 2 {
+            // a Slurm job array's task 2 of 4
+            c.args(["--shard", "auto"])
+                .env("SLURM_ARRAY_TASK_ID", "2")
+                .env("SLURM_ARRAY_TASK_COUNT", "4");
+        } else {
+            c.args(["--shard", &format!("{i}/4")]);
+        }
+        let stdout = ok_output(&c.output().unwrap());
+        assert!(stdout.contains(&format!("shard {i}/4")), "{stdout}");
+        let m = manifest(&dir.join(format!("out-shard-{i}")));
+        assert_eq!(m.shard.as_ref().unwrap().shard.index, i);
+        assert_eq!(m.shard.as_ref().unwrap().dataset.len(), 3);
+        owned += m.episodes.len();
+    }
+    assert_eq!(owned, 3, "the shards cover the three episodes once each");
+    let shards = ["out-shard-3", "out-shard-1", "out-shard-0", "out-shard-2"];
+    let stdout = ok_output(&merge(dir, "out-merged", &shards));
+    assert!(
+        stdout.contains("merged 4 shard(s): 3 episode(s)"),
+        "{stdout}"
+    );
+    same_tree(&dir.join("out-shard-one"), &dir.join("out-merged"));
+    assert!(dir.join("out-merged/report/contact_sheet.png").is_file());
+    // a merged output is not merged into again
+    let r = merge(dir, "out-merged", &shards);
+    assert_eq!(r.status.code(), Some(2));
+
+    let refused = |out: &str, shards: &[&str], names: &str| {
+        let r = merge(dir, out, shards);
+        let err = String::from_utf8_lossy(&r.stderr).into_owned();
+        assert_eq!(r.status.code(), Some(2), "{err}");
+        assert!(err.contains(names), "expected {names:?} in: {err}");
+        assert!(
+            !dir.join(out).join("manifest.json").exists(),
+            "{out} was written"
+        );
+    };
+    // missing
+    refused("out-m1", &shards[..3], "shard 2/4 is missing");
+    // duplicated: the same shard twice, under two names
+    copy_dir(&dir.join("out-shard-1"), &dir.join("out-shard-1-copy"));
+    refused(
+        "out-m2",
+        &[
+            "out-shard-0",
+            "out-shard-1",
+            "out-shard-1-copy",
+            "out-shard-2",
+            "out-shard-3",
+        ],
+        "out-shard-1-copy: is shard 1 again",
+    );
+    // partial: an owned episode not finished
+    let busy = (0..4)
+        .find(|i| {
+            !manifest(&dir.join(format!("out-shard-{i}")))
+                .episodes
+                .is_empty()
+        })
+        .unwrap();
+    let partial = format!("out-shard-{busy}-partial");
+    copy_dir(&dir.join(format!("out-shard-{busy}")), &dir.join(&partial));
+    let mut m = manifest(&dir.join(&partial));
+    let gone = m.episodes.remove(0);
+    m.save(&dir.join(&partial)).unwrap();
+    let mut list: Vec<String> = (0..4).map(|i| format!("out-shard-{i}")).collect();
+    list[busy] = partial.clone();
+    let list_ref: Vec<&str> = list.iter().map(String::as_str).collect();
+    let gone_name = gone
+        .source
+        .file_name()
+        .unwrap()
+        .to_string_lossy()
+        .into_owned();
+    refused(
+        "out-m3",
+        &list_ref,
+        &format!("{partial}: is partial: episode {gone_name} is not finished"),
+    );
+    // foreign: a shard of another config
+    let foreign = format!("out-shard-{busy}-foreign");
+    copy_dir(&dir.join(format!("out-shard-{busy}")), &dir.join(&foreign));
+    let mut m = manifest(&dir.join(&foreign));
+    m.config_sha256 = "0".repeat(64);
+    m.save(&dir.join(&foreign)).unwrap();
+    list[busy] = foreign.clone();
+    let list_ref: Vec<&str> = list.iter().map(String::as_str).collect();
+    refused("out-m4", &list_ref, &format!("{foreign}: from another run"));
+    // a file changed after the shard finished
+    let damaged = format!("out-shard-{busy}-damaged");
+    copy_dir(&dir.join(format!("out-shard-{busy}")), &dir.join(&damaged));
+    let m = manifest(&dir.join(&damaged));
+    let victim = dir.join(&damaged).join(&m.episodes[0].augmented);
+    let mut bytes = std::fs::read(&victim).unwrap();
+    bytes[100] ^= 1;
+    std::fs::write(&victim, bytes).unwrap();
+    list[busy] = damaged.clone();
+    let list_ref: Vec<&str> = list.iter().map(String::as_str).collect();
+    refused("out-m5", &list_ref, "does not match its manifest");
+    // not a shard at all: a single run's output
+    refused("out-m6", &["out-shard-one"], "out-shard-one: not a shard");
+    // the scripts of `ropa slurm`, run by bash as Slurm would run them (tasks 0..3, then the merge)
+    let slurm_out = dir.join("out-slurm");
+    for d in ["out-slurm", "out-slurm.shards", "out-slurm.slurm"] {
+        let _ = std::fs::remove_dir_all(dir.join(d));
+    }
+    let mut c = ropa();
+    c.current_dir(dir).args([
+        "slurm",
+        "--config",
+        "task-shard.toml",
+        "--out",
+        "out-slurm",
+        "--shards",
+        "4",
+        "--gpus-per-task",
+        "0",
+        "--cpus-per-task",
+        "1",
+        "--partition",
+        "debug",
+        "--sbatch=--mem=2G",
+    ]);
+    let stdout = ok_output(&c.output().unwrap());
+    assert!(stdout.contains("submit with:"), "{stdout}");
+    let scripts = dir.join("out-slurm.slurm");
+    let array = std::fs::read_to_string(scripts.join("augment.sbatch")).unwrap();
+    assert!(
+        array.contains("#SBATCH --array=0-3") && array.contains("#SBATCH --mem=2G"),
+        "{array}"
+    );
+    // the scripts hold the user's edits: not replaced without --force
+    let again = c.output().unwrap();
+    assert_eq!(again.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&again.stderr).contains("--force"));
+    for i in 0..4 {
+        let o = Command::new("bash")
+            .arg(scripts.join("augment.sbatch"))
+            .env("SLURM_ARRAY_TASK_ID", i.to_string())
+            .env("SLURM_CPUS_PER_TASK", "1")
+            .output()
+            .unwrap();
+        ok_output(&o);
+    }
+    ok_output(
+        &Command::new("bash")
+            .arg(scripts.join("merge.sbatch"))
+            .output()
+            .unwrap(),
+    );
+    same_tree(&dir.join("out-shard-one"), &slurm_out);
+    // one box, two devices: two shard processes and the merge
+    for d in ["out-devices", "out-devices.shards"] {
+        let _ = std::fs::remove_dir_all(dir.join(d));
+    }
+    let mut c = ropa();
+    c.current_dir(dir).args([
+        "augment",
+        "--config",
+        "task-shard.toml",
+        "--no-progress",
+        "--out",
+        "out-devices",
+        "--devices",
+        "0,1",
+    ]);
+    let stdout = ok_output(&c.output().unwrap());
+    assert!(
+        stdout.contains("merged 2 shard(s): 3 episode(s)"),
+        "{stdout}"
+    );
+    same_tree(&dir.join("out-shard-one"), &dir.join("out-devices"));
+    // resuming a shard as another shard
+    let r = {
+        let mut c = ropa();
+        c.current_dir(dir).args([
+            "augment",
+            "--config",
+            "task-shard.toml",
+            "--no-progress",
+            "--out",
+            "out-shard-0",
+            "--resume",
+            "--shard",
+            "1/4",
+        ]);
+        c.output().unwrap()
+    };
+    assert_eq!(r.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&r.stderr).contains("written as shard 0/4"));
+    // and as itself: nothing to do, nothing changed
+    let before = std::fs::read(dir.join("out-shard-0/manifest.json")).unwrap();
+    let mut c = ropa();
+    c.current_dir(dir).args([
+        "augment",
+        "--config",
+        "task-shard.toml",
+        "--no-progress",
+        "--out",
+        "out-shard-0",
+        "--resume",
+        "--shard",
+        "0/4",
+    ]);
+    ok_output(&c.output().unwrap());
+    assert_eq!(
+        std::fs::read(dir.join("out-shard-0/manifest.json")).unwrap(),
+        before
+    );
 }

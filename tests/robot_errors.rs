@@ -477,7 +477,11 @@ fn rig_config_errors_name_the_field() {
             "colour",
         ),
         (format!("[rig.left]\n{}", arm("")), "right"),
-        ("[other]\nx = 1\n".to_string(), "[rig]"),
+        (
+            "[dataset]\npath = \"d\"\n".to_string(),
+            "missing field `rig`",
+        ),
+        ("[other]\nx = 1\n".to_string(), "unknown field `other`"),
     ];
     for (i, (text, needle)) in cases.iter().enumerate() {
         let path = dir.join(format!("case{i}.toml"));

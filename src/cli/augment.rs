@@ -1,10 +1,9 @@
-//! `ropa augment --config TASK.toml --out DIR [--resume] [--no-progress]`: the main job
-//! ([`crate::pipeline::augment`]). Exit 0 when every episode was augmented, 1 when some episode was
+//! `ropa augment --config TASK.toml --out DIR [--resume] [--no-progress] [--shard I/N|auto | --devices
+//! 0,1,…]`: the main job ([`crate::pipeline::augment`]; `--devices`: [`crate::pipeline::cluster`]). Exit 0 when every episode was augmented, 1 when some episode was
 //! bad (it is reported with its path and skipped; the others are written), 2 for bad flags or config.
 
 use std::path::PathBuf;
 
-use super::UsageError;
 use crate::pipeline::augment::{run as run_job, AugmentOptions};
 use crate::task::Task;
 
@@ -23,24 +22,57 @@ pub struct AugmentArgs {
     /// No progress bars.
     #[arg(long)]
     pub no_progress: bool,
+    /// Augment only shard I of N (0-based): the episodes whose file-name hash is I modulo N. `auto`
+    /// takes it from SLURM_ARRAY_TASK_ID / SLURM_ARRAY_TASK_COUNT or ROPA_SHARD. Join the shards'
+    /// --out directories with `ropa merge`.
+    #[arg(long, value_name = "I/N|auto", conflicts_with = "devices")]
+    pub shard: Option<String>,
+    /// Several GPUs on one box: one shard process per GPU (CUDA_VISIBLE_DEVICES set for each; shards
+    /// in OUT.shards/, logs beside them), then merged into --out. Running it again resumes.
+    #[arg(long, value_name = "0,1,…", conflicts_with = "resume")]
+    pub devices: Option<String>,
 }
 
 /// Run `ropa augment`.
 pub fn run(args: &AugmentArgs) -> anyhow::Result<()> {
     let task = Task::load(&args.config)?;
-    if task.dataset.is_none() {
-        return Err(UsageError(format!(
-            "config {}: missing [dataset] path",
-            args.config.display()
-        ))
-        .into());
+    task.dataset_path()?;
+    if let Some(devices) = &args.devices {
+        let devices = crate::pipeline::cluster::parse_devices(devices)?;
+        let ropa = std::env::current_exe()
+            .map_err(|e| anyhow::anyhow!("locating the ropa binary: {e}"))?;
+        let config = crate::pipeline::cluster::absolute(&args.config)?;
+        let r = crate::pipeline::cluster::run_on_devices(&ropa, &config, &args.out, &devices)?;
+        println!(
+            "augmented on {} device(s) and merged {} shard(s): {} episode(s) in {} (manifest: {}/manifest.json)",
+            devices.len(),
+            r.shards,
+            r.episodes,
+            args.out.display(),
+            args.out.display()
+        );
+        return Ok(());
     }
+    let shard = args
+        .shard
+        .as_deref()
+        .map(crate::pipeline::augment::output::Shard::parse)
+        .transpose()?;
     let options = AugmentOptions {
         out: args.out.clone(),
         resume: args.resume,
         progress: !args.no_progress,
+        shard,
     };
     let (s, manifest) = run_job(&task, &options)?;
+    if let Some(sh) = shard {
+        println!(
+            "shard {}/{}: {} of the dataset's episodes are this shard's",
+            sh.index,
+            sh.count,
+            s.episodes_done + s.episodes_skipped + s.episodes_failed
+        );
+    }
     let kept: usize = s.kept.values().sum();
     println!(
         "augmented {} episode(s) ({} already done, {} failed): {} steps, {} k-th states replaced, {} kept{} ({} after an IK failure), {} in contact; {} frames synthesised",

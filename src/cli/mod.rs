@@ -15,8 +15,10 @@ pub mod copy;
 pub mod demo;
 pub mod eval;
 pub mod inspect;
+pub mod merge;
 pub mod render_skeleton;
 pub mod robot;
+pub mod slurm;
 pub mod train;
 
 /// Exit code: the job failed.
@@ -44,6 +46,10 @@ struct Cli {
 enum Command {
     /// Augment a dataset: perturb every k-th state, render skeletons, synthesise RGB-D, write MCAP.
     Augment(augment::AugmentArgs),
+    /// Write (and with --submit submit) a Slurm job array of `ropa augment --shard` tasks and their merge.
+    Slurm(slurm::SlurmArgs),
+    /// Join the outputs of `ropa augment --shard I/N` runs into what one run writes.
+    Merge(merge::MergeArgs),
     /// Quality of an augmented demo dataset against the truth (pose IoU, PSNR, SSIM, depth, contact F1).
     Eval(eval::EvalArgs),
     /// Robot model checks: forward kinematics, inverse kinematics, inverse dynamics, rig check.
@@ -84,6 +90,8 @@ pub fn main() -> ExitCode {
     private_runtime_dir();
     let result: anyhow::Result<()> = match cli.command {
         Command::Augment(args) => augment::run(&args),
+        Command::Merge(args) => merge::run(&args),
+        Command::Slurm(args) => slurm::run(&args),
         Command::Eval(args) => eval::run(&args),
         Command::Robot(cmd) => robot::run(cmd),
         Command::TrainControlnet(args) => train::run(&args),

@@ -84,9 +84,12 @@ pub struct RneaArgs {
 
 #[derive(Debug, Args)]
 pub struct CheckArgs {
-    /// Task config (TOML) with a `[rig]` table.
+    /// Task config (TOML): the whole task is validated (rig, episode mapping, grippers, cameras, …).
     #[arg(long)]
     config: PathBuf,
+    /// Also check the task against this episode: topics, calibration, bases, joint names, grippers.
+    #[arg(long)]
+    episode: Option<PathBuf>,
 }
 
 /// Run a robot subcommand.
@@ -248,7 +251,14 @@ pub fn load_rig(config: &Path) -> anyhow::Result<Rig> {
 }
 
 fn check(args: &CheckArgs) -> anyhow::Result<serde_json::Value> {
-    let rig = load_rig(&args.config)?;
+    let task = crate::task::Task::load(&args.config)?;
+    let (episode, rig) = match &args.episode {
+        Some(file) => {
+            let (check, rig) = crate::pipeline::check::check_episode(&task, file)?;
+            (Some(check), rig)
+        }
+        None => (None, task.rig.clone()),
+    };
     let mut arms = serde_json::Map::new();
     for side in Side::BOTH {
         let arm = rig.arm(side);
@@ -304,5 +314,8 @@ fn check(args: &CheckArgs) -> anyhow::Result<serde_json::Value> {
         "tcp_distance_at_neutral_m".to_string(),
         json!((l.translation.vector - r.translation.vector).norm()),
     );
+    if let Some(e) = episode {
+        arms.insert("episode".to_string(), serde_json::to_value(e)?);
+    }
     Ok(serde_json::Value::Object(arms))
 }

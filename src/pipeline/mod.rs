@@ -1,10 +1,14 @@
 //! Stages that join the others: views of an episode (cameras or a 2×2 tiling), training pairs
-//! exported from episodes ([`export`]) and the augmentation job.
+//! exported from episodes ([`export`]), the augmentation job and its scale-out ([`merge`] of shards,
+//! [`cluster`]: Slurm scripts, one process per GPU), and the rig check against an episode ([`check`]).
 
 pub mod augment;
+pub mod check;
+pub mod cluster;
 pub mod contact;
 pub mod eval;
 pub mod export;
+pub mod merge;
 pub mod npy;
 pub mod report;
 pub mod views;

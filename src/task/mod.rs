@@ -250,17 +250,21 @@ impl Task {
         }
     }
 
-    /// The episode files of the dataset, sorted by name.
-    pub fn episode_files(&self) -> anyhow::Result<Vec<PathBuf>> {
-        let Some(path) = &self.dataset else {
-            return Err(UsageError(format!(
+    /// The dataset's path; a config without one is a usage error naming the config.
+    pub fn dataset_path(&self) -> Result<&Path, UsageError> {
+        self.dataset.as_deref().ok_or_else(|| {
+            UsageError(format!(
                 "config {}: missing [dataset] path",
                 self.path.display()
             ))
-            .into());
-        };
+        })
+    }
+
+    /// The episode files of the dataset, sorted by name.
+    pub fn episode_files(&self) -> anyhow::Result<Vec<PathBuf>> {
+        let path = self.dataset_path()?;
         if path.is_file() {
-            return Ok(vec![path.clone()]);
+            return Ok(vec![path.to_path_buf()]);
         }
         let entries = std::fs::read_dir(path).map_err(|e| {
             UsageError(format!(

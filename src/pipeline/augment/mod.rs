@@ -74,6 +74,8 @@ pub struct AugmentOptions {
     pub resume: bool,
     /// Draw progress bars (stderr).
     pub progress: bool,
+    /// Augment only shard `index` of `count` (see [`output::Shard`]).
+    pub shard: Option<output::Shard>,
 }
 
 /// Counts and stage times of a run.
@@ -211,6 +213,13 @@ pub fn run(task: &Task, options: &AugmentOptions) -> anyhow::Result<(Summary, Ma
     output::check_out(&out)?;
     let _lock = output::Lock::take(&out)?;
     let (mut manifest, todo) = output::open(task, options, &inputs)?;
+    let todo: Vec<(usize, PathBuf)> = match &options.shard {
+        Some(s) => todo
+            .into_iter()
+            .filter(|(i, _)| s.owns(&inputs[*i].name))
+            .collect(),
+        None => todo,
+    };
     // only now, in a directory that is empty or ropa's own and locked: ropa's stale temporaries
     for sub in output::SUBDIRS {
         let d = out.join(sub);
@@ -225,8 +234,12 @@ pub fn run(task: &Task, options: &AugmentOptions) -> anyhow::Result<(Summary, Ma
         }
     }
     atomic::remove_stale_temporaries(&out);
+    let mine = match &options.shard {
+        Some(s) => inputs.iter().filter(|i| s.owns(&i.name)).count(),
+        None => inputs.len(),
+    };
     let mut summary = Summary {
-        episodes_skipped: all_files.len() - todo.len(),
+        episodes_skipped: mine - todo.len(),
         ..Summary::default()
     };
     let models = if todo.is_empty() {
@@ -240,7 +253,7 @@ pub fn run(task: &Task, options: &AugmentOptions) -> anyhow::Result<(Summary, Ma
             .insert("load_models".into(), t0.elapsed().as_secs_f64());
         Some(m)
     };
-    let bars = Bars::new(options.progress, all_files.len(), summary.episodes_skipped);
+    let bars = Bars::new(options.progress, mine, summary.episodes_skipped);
     let aug = &task.file.augment;
     let (tx, rx): (SyncSender<Msg>, Receiver<Msg>) =
         sync_channel((aug.frames_in_flight / aug.synth_batch.max(1)).max(1));

@@ -99,6 +99,18 @@ pub struct Manifest {
     pub failed: Vec<(PathBuf, String)>,
     /// Every output file but `manifest.json` and `timing.json`.
     pub files: Vec<ManifestFile>,
+    /// A shard's output: which shard, and the file names of every episode of the dataset (a single
+    /// run's manifest and a merged one have none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shard: Option<ShardRecord>,
+}
+
+/// The shard a manifest belongs to (see [`Manifest::shard`]).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct ShardRecord {
+    pub shard: Shard,
+    /// The dataset's episode file names, sorted.
+    pub dataset: Vec<String>,
 }
 
 impl Manifest {
@@ -218,6 +230,86 @@ fn only_ours(dir: &Path) -> anyhow::Result<bool> {
         }))
 }
 
+/// Who holds a lock: `pid`, then `host` and the Slurm job (`SLURM_JOB_ID`) when known, one per line.
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct LockOwner {
+    pid: Option<u32>,
+    host: Option<String>,
+    job: Option<String>,
+}
+
+impl LockOwner {
+    fn me() -> LockOwner {
+        let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
+            .ok()
+            .map(|h| h.trim().to_string())
+            .filter(|h| !h.is_empty());
+        LockOwner {
+            pid: Some(std::process::id()),
+            host,
+            job: std::env::var("SLURM_JOB_ID").ok().filter(|j| !j.is_empty()),
+        }
+    }
+
+    fn text(&self) -> String {
+        let opt = |v: &Option<String>| v.clone().unwrap_or_default();
+        format!(
+            "{}\n{}\n{}\n",
+            self.pid.map(|p| p.to_string()).unwrap_or_default(),
+            opt(&self.host),
+            opt(&self.job)
+        )
+    }
+
+    fn parse(text: &str) -> LockOwner {
+        let mut lines = text.lines().map(str::trim);
+        let mut field = || lines.next().filter(|l| !l.is_empty()).map(str::to_string);
+        let pid = field().and_then(|p| p.parse().ok());
+        LockOwner {
+            pid,
+            host: field(),
+            job: field(),
+        }
+    }
+
+    fn describe(&self) -> String {
+        let mut s = format!(
+            "pid {}",
+            self.pid
+                .map(|p| p.to_string())
+                .unwrap_or_else(|| "unknown".into())
+        );
+        if let Some(h) = &self.host {
+            s.push_str(&format!(" on {h}"));
+        }
+        if let Some(j) = &self.job {
+            s.push_str(&format!(", Slurm job {j}"));
+        }
+        s
+    }
+
+    /// `Some(description)` when the holder may still be running. A holder on this host is alive
+    /// while its pid is; one on another host that was an earlier run of this same Slurm job (a
+    /// requeued task: Slurm runs one instance of a job at a time) is not; any other holder on
+    /// another host cannot be checked and counts as alive.
+    fn alive(&self, me: &LockOwner) -> Option<String> {
+        let here = self.host.is_none() || self.host == me.host;
+        if here {
+            let pid = self.pid?;
+            return Path::new(&format!("/proc/{pid}"))
+                .exists()
+                .then(|| self.describe());
+        }
+        if self.job.is_some() && self.job == me.job {
+            return None;
+        }
+        Some(format!(
+            "{}; on another host, so ropa cannot tell whether it still runs: remove the lock file if it does not",
+            self.describe()
+        ))
+    }
+}
+
 /// The exclusive lock of one run on an output directory (`DIR/.ropa-lock`, holding the pid); released
 /// on drop. Directories the run created and left empty are removed then too (only empty ones).
 #[derive(Debug)]
@@ -249,7 +341,7 @@ impl Lock {
             {
                 Ok(mut f) => {
                     use std::io::Write;
-                    writeln!(f, "{}", std::process::id())
+                    write!(f, "{}", LockOwner::me().text())
                         .with_context(|| format!("writing {}", path.display()))?;
                     return Ok(Lock {
                         path,
@@ -259,21 +351,20 @@ impl Lock {
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
                     let text = std::fs::read_to_string(&path).unwrap_or_default();
-                    let pid = text.trim().parse::<u32>().ok();
-                    let alive = pid.is_some_and(|p| Path::new(&format!("/proc/{p}")).exists());
-                    if alive {
+                    let owner = LockOwner::parse(&text);
+                    let me = LockOwner::me();
+                    if let Some(why) = owner.alive(&me) {
                         return Err(UsageError(format!(
-                            "--out {}: another ropa run (pid {}) is writing it ({} exists); wait for it or use another --out",
+                            "--out {}: another ropa run ({why}) is writing it ({} exists); wait for it or use another --out",
                             out.display(),
-                            pid.unwrap_or_default(),
                             path.display()
                         ))
                         .into());
                     }
                     eprintln!(
-                        "note: {} was left by a run (pid {}) that is no longer running: taking it over",
+                        "note: {} was left by a run ({}) that is no longer running: taking it over",
                         path.display(),
-                        pid.map(|p| p.to_string()).unwrap_or_else(|| "unknown".into())
+                        owner.describe()
                     );
                     std::fs::remove_file(&path)
                         .with_context(|| format!("removing the stale lock {}", path.display()))?;
@@ -321,6 +412,60 @@ pub fn check_out(out: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// One shard of a dataset: the episodes whose key ([`crate::task::seed::episode_key`] of the file
+/// name) is `index` modulo `count`. Adding episodes to the dataset moves none of the others.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    /// 0-based.
+    pub index: usize,
+    /// Number of shards.
+    pub count: usize,
+}
+
+impl Shard {
+    /// `I/N` (0 ≤ I < N ≤ 100000), or `auto`: `SLURM_ARRAY_TASK_ID` / `SLURM_ARRAY_TASK_COUNT`, else
+    /// `ROPA_SHARD` (`I/N`, set by a launcher such as `scripts/ray_augment.py`).
+    pub fn parse(text: &str) -> Result<Shard, UsageError> {
+        let bad = |why: String| UsageError(format!("--shard {text:?}: {why}"));
+        let text = if text == "auto" {
+            let env = |k: &str| std::env::var(k).ok().filter(|v| !v.is_empty());
+            match (env("SLURM_ARRAY_TASK_ID"), env("SLURM_ARRAY_TASK_COUNT"), env("ROPA_SHARD")) {
+                (Some(i), Some(n), _) => format!("{i}/{n}"),
+                (_, _, Some(s)) => s,
+                _ => {
+                    return Err(bad(
+                        "auto needs SLURM_ARRAY_TASK_ID and SLURM_ARRAY_TASK_COUNT (a Slurm job array) or ROPA_SHARD=I/N".into(),
+                    ))
+                }
+            }
+        } else {
+            text.to_string()
+        };
+        let (i, n) = text
+            .split_once('/')
+            .ok_or_else(|| bad("expected I/N, e.g. 0/4".into()))?;
+        let (index, count) = (
+            i.trim()
+                .parse::<usize>()
+                .map_err(|_| bad(format!("{i:?} is not a number")))?,
+            n.trim()
+                .parse::<usize>()
+                .map_err(|_| bad(format!("{n:?} is not a number")))?,
+        );
+        if count == 0 || count > 100_000 || index >= count {
+            return Err(bad(format!(
+                "expected 0 <= I < N <= 100000, got {index}/{count}"
+            )));
+        }
+        Ok(Shard { index, count })
+    }
+
+    /// Is the episode file `name` in this shard?
+    pub fn owns(&self, name: &str) -> bool {
+        (crate::task::seed::episode_key(name) % self.count as u64) as usize == self.index
+    }
+}
+
 /// An input episode: its path and file name.
 #[derive(Debug, Clone)]
 pub struct Input {
@@ -345,6 +490,10 @@ pub fn open(
             .canonicalize()
             .unwrap_or_else(|_| task.path.clone()),
         config_sha256: config_sha.clone(),
+        shard: options.shard.map(|shard| ShardRecord {
+            shard,
+            dataset: inputs.iter().map(|i| i.name.clone()).collect(),
+        }),
         ..Manifest::default()
     };
     let all: Vec<(usize, PathBuf)> = inputs.iter().map(|i| i.path.clone()).enumerate().collect();
@@ -377,6 +526,26 @@ pub fn open(
             rebuild(out, fresh.clone())?
         }
     };
+    if manifest.shard.as_ref().map(|s| s.shard) != options.shard {
+        return Err(UsageError(format!(
+            "--resume: {} was written as shard {}, this run is {}; use the same --shard",
+            out.display(),
+            manifest
+                .shard
+                .as_ref()
+                .map(|s| format!("{}/{}", s.shard.index, s.shard.count))
+                .unwrap_or_else(|| "none".into()),
+            options
+                .shard
+                .map(|s| format!("shard {}/{}", s.index, s.count))
+                .unwrap_or_else(|| "not a shard".into())
+        ))
+        .into());
+    }
+    if let (Some(rec), true) = (&mut manifest.shard, options.shard.is_some()) {
+        // the dataset may have grown: the shard now answers for today's episodes
+        rec.dataset = inputs.iter().map(|i| i.name.clone()).collect();
+    }
     if manifest.config_sha256 != config_sha {
         return Err(UsageError(format!(
             "--resume: the config {} changed since {} was started; use a new --out",
@@ -489,4 +658,78 @@ fn rebuild(out: &Path, mut manifest: Manifest) -> anyhow::Result<Manifest> {
         }
     }
     Ok(manifest)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::{LockOwner, Shard};
+
+    #[test]
+    fn a_lock_is_stale_when_its_process_or_its_slurm_job_incarnation_is_gone() {
+        let me = LockOwner {
+            pid: Some(std::process::id()),
+            host: Some("node1".into()),
+            job: Some("77".into()),
+        };
+        assert_eq!(LockOwner::parse(&me.text()), me);
+        // a pid-only lock (earlier ropa): this host; alive while the pid is
+        let old = LockOwner::parse(&format!("{}\n", std::process::id()));
+        assert!(old.alive(&me).is_some());
+        assert!(LockOwner::parse("4000000000\n").alive(&me).is_none());
+        // the same Slurm job before its requeue: stale, wherever it ran
+        let before = LockOwner {
+            pid: Some(1),
+            host: Some("node2".into()),
+            job: Some("77".into()),
+        };
+        assert!(before.alive(&me).is_none());
+        // another job on another host: cannot be checked, refused naming host and pid
+        let other = LockOwner {
+            pid: Some(1),
+            host: Some("node2".into()),
+            job: Some("78".into()),
+        };
+        let why = other.alive(&me).unwrap();
+        assert!(why.contains("pid 1 on node2, Slurm job 78"), "{why}");
+    }
+
+    #[test]
+    fn shards_are_disjoint_balanced_and_cover_every_episode() {
+        let names: Vec<String> = (0..500).map(|i| format!("episode_{i:04}.mcap")).collect();
+        for count in [1, 2, 3, 4, 7, 16] {
+            let shards: Vec<Shard> = (0..count).map(|index| Shard { index, count }).collect();
+            let mut sizes = vec![0usize; count];
+            for n in &names {
+                let owners: Vec<usize> = shards
+                    .iter()
+                    .filter(|s| s.owns(n))
+                    .map(|s| s.index)
+                    .collect();
+                assert_eq!(owners.len(), 1, "{n} in shards {owners:?} of {count}");
+                sizes[owners[0]] += 1;
+            }
+            // balanced within a few binomial standard deviations
+            let mean = names.len() as f64 / count as f64;
+            for s in sizes {
+                assert!(
+                    (s as f64 - mean).abs() <= 4.0 * mean.sqrt() + 1.0,
+                    "{s} vs {mean}"
+                );
+            }
+        }
+        // a known answer: episode_key("episode_0000.mcap") = 0x2a3c215a89627683, odd, 3 mod 4
+        assert!(Shard { index: 3, count: 4 }.owns("episode_0000.mcap"));
+        assert!(Shard { index: 1, count: 2 }.owns("episode_0000.mcap"));
+    }
+
+    #[test]
+    fn shard_flags_parse_or_are_refused_naming_the_flag() {
+        assert_eq!(Shard::parse("0/4").unwrap(), Shard { index: 0, count: 4 });
+        assert_eq!(Shard::parse("3/4").unwrap(), Shard { index: 3, count: 4 });
+        for bad in ["4/4", "1/0", "x/4", "1", "-1/4", "1/100001", ""] {
+            let e = Shard::parse(bad).unwrap_err().0;
+            assert!(e.starts_with("--shard"), "{bad}: {e}");
+        }
+    }
 }
