@@ -176,3 +176,68 @@ fn few_false_positives_without_contact() {
     );
     assert!(rate < 0.01, "false-positive rate {rate}");
 }
+
+/// The gripper's hold evidence, by hand: fingers close from open onto an object at 0.6, stand still
+/// while commanded closed, and open one step after the command does. The hold is the still stretch
+/// short of open (the step after the command opens included, the fingers have not moved yet); the
+/// closing and opening steps, a gripper closed on nothing, one standing still half-open without a
+/// close command, and one that never moves hold nothing.
+#[test]
+fn gripper_hold_is_the_still_stretch_of_a_closed_command() {
+    let time: Vec<f64> = (0..20).map(|i| i as f64 * 0.1).collect();
+    let mut pos = vec![1.0; 20];
+    pos[6] = 0.9;
+    pos[7] = 0.75;
+    pos[8..16].iter_mut().for_each(|p| *p = 0.6);
+    pos[16] = 0.8;
+    let mut cmd = vec![1.0; 20];
+    cmd[5..15].iter_mut().for_each(|c| *c = 0.0);
+    let config = ContactConfig::default();
+    let hold = ropa::contact::gripper_hold(&time, &pos, &cmd, &config);
+    let expected: Vec<bool> = (0..20).map(|t| (8..=15).contains(&t)).collect();
+    assert_eq!(hold, expected);
+    // closed on nothing: the fingers reach 0
+    let empty: Vec<f64> = pos
+        .iter()
+        .map(|&p| if p == 0.6 { 0.0 } else { p })
+        .collect();
+    assert!(ropa::contact::gripper_hold(&time, &empty, &cmd, &config)
+        .iter()
+        .all(|h| !h));
+    // half-open and still, never commanded closed
+    assert!(
+        ropa::contact::gripper_hold(&time, &pos, &[1.0; 20], &config)
+            .iter()
+            .all(|h| !h)
+    );
+    // a gripper that never moves
+    assert!(
+        ropa::contact::gripper_hold(&time, &[0.5; 20], &cmd, &config)
+            .iter()
+            .all(|h| !h)
+    );
+}
+
+/// The new fields are bounded and named.
+#[test]
+fn gripper_and_floor_fields_are_checked() {
+    for (config, field) in [
+        (
+            ContactConfig {
+                gripper_still_fraction: 1.5,
+                ..ContactConfig::default()
+            },
+            "contact.gripper_still_fraction",
+        ),
+        (
+            ContactConfig {
+                sigma_floor_of_limit: f64::NAN,
+                ..ContactConfig::default()
+            },
+            "contact.sigma_floor_of_limit",
+        ),
+    ] {
+        let err = config.validate().unwrap_err().to_string();
+        assert!(err.contains(field), "{err}");
+    }
+}

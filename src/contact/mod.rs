@@ -18,7 +18,19 @@
 //! model is fed its own predictions, so a sustained external torque (holding an object) stays
 //! detected instead of being absorbed into the prediction.
 //!
-//! Optionally the gripper adds evidence: commanded closed while the fingers stall short of closed.
+//! Noise scale: the threshold is in units of each joint's innovation σ, taken as the larger of the
+//! sliding window's σ and the σ over every contact-free step of the episode (a still start would
+//! otherwise set the scale for the whole episode), never below a floor of `sigma_floor_of_limit` times
+//! the joint's effort limit (efforts free of noise, as a simulator writes them, have no scale of their
+//! own). While the AR model runs on its own predictions, the innovation is divided by the σ of its
+//! h-step forecast (h steps since the last contact-free one), which grows to the residual's own σ: a
+//! residual that drifts with the configuration is not read as a contact that never ends.
+//!
+//! The gripper adds evidence (on by default, `gripper_evidence = "or"`): it holds something while its
+//! fingers stand still short of open and of closed, in a stretch during which it was commanded closed.
+//! A grasp is seen the moment the pads stop on the object, before any load reaches the arm's joints;
+//! the torque models are then fitted on the steps outside the holds, so a long grasp is never taken for
+//! the contact-free baseline.
 //!
 //! Units: torques N·m (N for prismatic joints), time s. Must not depend on: render, synth.
 
@@ -124,13 +136,19 @@ pub struct ContactConfig {
     pub armature: bool,
     /// Lower bound of the standard deviation, N·m (a noiseless signal would otherwise flag everything).
     pub sigma_floor: f64,
+    /// Lower bound of each joint's standard deviation as a fraction of its URDF effort limit (0.1 %:
+    /// 0.15 N·m on the UR5's 150 N·m joints, 0.028 N·m on its wrists).
+    pub sigma_floor_of_limit: f64,
     /// Gripper evidence.
     pub gripper_evidence: GripperEvidence,
     /// The gripper is commanded closed when its command's opening fraction (1 open, 0 closed) is
     /// below this.
     pub gripper_closed_below: f64,
-    /// …and it holds something when its opening fraction stays at least this much above the command.
+    /// …and it holds something when its opening fraction stays at least this much short of closed and
+    /// of the episode's widest opening…
     pub gripper_stall_fraction: f64,
+    /// …while its fingers move slower than this fraction of their fastest motion in the episode.
+    pub gripper_still_fraction: f64,
 }
 
 impl Default for ContactConfig {
@@ -150,9 +168,11 @@ impl Default for ContactConfig {
             friction_ridge: 0.01,
             armature: false,
             sigma_floor: 1e-3,
-            gripper_evidence: GripperEvidence::Off,
+            sigma_floor_of_limit: 1e-3,
+            gripper_evidence: GripperEvidence::Or,
             gripper_closed_below: 0.12,
             gripper_stall_fraction: 0.06,
+            gripper_still_fraction: 0.1,
         }
     }
 }
@@ -237,16 +257,27 @@ impl ContactConfig {
                 "must be positive (N·m)",
             );
         }
-        if !(self.gripper_closed_below.is_finite()
-            && (0.0..=1.0).contains(&self.gripper_closed_below)
-            && self.gripper_stall_fraction.is_finite()
-            && (0.0..=1.0).contains(&self.gripper_stall_fraction))
+        if !(self.sigma_floor_of_limit.is_finite()
+            && (0.0..=0.1).contains(&self.sigma_floor_of_limit))
         {
             return bad(
-                "gripper_stall_fraction",
-                self.gripper_stall_fraction.to_string(),
-                "gripper thresholds are opening fractions within 0..=1",
+                "sigma_floor_of_limit",
+                self.sigma_floor_of_limit.to_string(),
+                "must be within 0..=0.1 (a fraction of the effort limit)",
             );
+        }
+        for (field, v) in [
+            ("gripper_closed_below", self.gripper_closed_below),
+            ("gripper_stall_fraction", self.gripper_stall_fraction),
+            ("gripper_still_fraction", self.gripper_still_fraction),
+        ] {
+            if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
+                return bad(
+                    field,
+                    v.to_string(),
+                    "gripper thresholds are fractions within 0..=1",
+                );
+            }
         }
         Ok(())
     }
@@ -418,30 +449,62 @@ pub fn detect_arm(
     let acceleration: Vec<Vec<f64>> = (0..steps)
         .map(|t| joints.iter().map(|&j| qdd[t][j]).collect())
         .collect();
+    // the gripper's holds (known contact): the torque models are never fitted on them
+    let mode = config.gripper_evidence;
+    let hold = match (signals.gripper, mode) {
+        (Some((pos, cmd)), GripperEvidence::Or | GripperEvidence::And) => {
+            if pos.len() != steps || cmd.len() != steps {
+                return Err(ContactError::Length {
+                    arm,
+                    field: "gripper".into(),
+                    got: pos.len().min(cmd.len()),
+                    expected: steps,
+                });
+            }
+            Some(gripper_hold(signals.time_s, pos, cmd, config))
+        }
+        _ => None,
+    };
+    let floor: Vec<f64> = joints
+        .iter()
+        .map(|&j| {
+            let limit = model.limits()[j].effort;
+            let relative = if limit.is_finite() && limit > 0.0 {
+                config.sigma_floor_of_limit * limit
+            } else {
+                0.0
+            };
+            config.sigma_floor.max(relative)
+        })
+        .collect();
     let model_in = ModelInputs {
         raw: &raw,
         velocity: &velocity,
         acceleration: &acceleration,
         counts,
+        floor: &floor,
     };
-    // pass 1: models fitted on the calibration steps; later passes: refitted on every step the
-    // previous pass found contact-free (margin of `window/4` steps around contacts), so friction and
-    // AR models see the whole velocity range of the episode
-    let mut free: Vec<bool> = (0..steps).map(|t| t < counts.calibration).collect();
+    // pass 1: models fitted on the calibration steps, or on every step outside the gripper's holds
+    // when there are enough; later passes: refitted on every step the previous pass found
+    // contact-free (margin of `window/4` steps around contacts and holds), so friction and AR models
+    // see the whole velocity range of the episode
+    let margin = (counts.window / 4).max(config.ar_order);
+    let held = hold.as_deref().map(|h| dilate(h, margin));
+    let mut free: Vec<bool> = match &held {
+        // an episode without any hold (a gripper that never closes on something, a push) starts
+        // from the calibration seconds
+        Some(h)
+            if h.iter().any(|x| *x) && h.iter().filter(|x| !**x).count() >= counts.calibration =>
+        {
+            h.iter().map(|x| !x).collect()
+        }
+        _ => (0..steps).map(|t| t < counts.calibration).collect(),
+    };
     let mut result = run_pass(config, &model_in, &free, true);
     for _ in 0..config.refit_passes {
-        let margin = (counts.window / 4).max(config.ar_order);
-        let mut next = vec![true; steps];
-        for (t, &f) in result.flags.iter().enumerate() {
-            if f {
-                for n in next
-                    .iter_mut()
-                    .take((t + margin + 1).min(steps))
-                    .skip(t.saturating_sub(margin))
-                {
-                    *n = false;
-                }
-            }
+        let mut next: Vec<bool> = dilate(&result.flags, margin).iter().map(|x| !x).collect();
+        if let Some(h) = &held {
+            next.iter_mut().zip(h).for_each(|(n, h)| *n &= !h);
         }
         if next.iter().filter(|f| **f).count() < counts.calibration {
             break;
@@ -454,26 +517,12 @@ pub fn detect_arm(
         statistic,
         sigma: calibration_sigma,
     } = result;
-    // gripper evidence
-    if let (Some((pos, cmd)), mode) = (signals.gripper, config.gripper_evidence) {
-        if mode != GripperEvidence::Off {
-            if pos.len() != steps || cmd.len() != steps {
-                return Err(ContactError::Length {
-                    arm,
-                    field: "gripper".into(),
-                    got: pos.len().min(cmd.len()),
-                    expected: steps,
-                });
-            }
-            for t in 0..steps {
-                let holding = cmd[t] < config.gripper_closed_below
-                    && pos[t] > cmd[t] + config.gripper_stall_fraction;
-                flags[t] = match mode {
-                    GripperEvidence::Or => flags[t] || holding,
-                    GripperEvidence::And => flags[t] && holding,
-                    GripperEvidence::Off => flags[t],
-                };
-            }
+    if let Some(hold) = &hold {
+        for (f, &h) in flags.iter_mut().zip(hold) {
+            *f = match mode {
+                GripperEvidence::And => *f && h,
+                _ => *f || h,
+            };
         }
     }
     Ok(ArmContacts {
@@ -483,6 +532,61 @@ pub fn detect_arm(
         calibration_sigma,
         joints: joints.to_vec(),
     })
+}
+
+/// The steps within `margin` steps of a flagged one.
+fn dilate(flags: &[bool], margin: usize) -> Vec<bool> {
+    let n = flags.len();
+    let mut out = vec![false; n];
+    for (t, _) in flags.iter().enumerate().filter(|(_, f)| **f) {
+        out[t.saturating_sub(margin)..(t + margin + 1).min(n)]
+            .iter_mut()
+            .for_each(|o| *o = true);
+    }
+    out
+}
+
+/// The steps at which the gripper holds something: its fingers stand still (slower than
+/// `gripper_still_fraction` of their fastest motion in the episode, over the step before or the step
+/// after) at an opening more than `gripper_stall_fraction` short of both closed and the episode's
+/// widest opening, in a stretch of such steps during which it was commanded closed (command below
+/// `gripper_closed_below`). `position` and `command` are opening fractions (1 open, 0 closed). A
+/// stretch may outlast the command by the steps the fingers need to start opening.
+pub fn gripper_hold(
+    time_s: &[f64],
+    position: &[f64],
+    command: &[f64],
+    config: &ContactConfig,
+) -> Vec<bool> {
+    let n = position.len().min(command.len()).min(time_s.len());
+    let speed: Vec<f64> = (1..n)
+        .map(|t| ((position[t] - position[t - 1]) / (time_s[t] - time_s[t - 1])).abs())
+        .collect();
+    let peak = speed.iter().copied().fold(0.0, f64::max);
+    let widest = position[..n]
+        .iter()
+        .copied()
+        .fold(f64::NEG_INFINITY, f64::max);
+    let margin = config.gripper_stall_fraction;
+    let still_below = config.gripper_still_fraction * peak;
+    let candidate: Vec<bool> = (0..n)
+        .map(|t| {
+            let before = if t > 0 { speed[t - 1] } else { f64::INFINITY };
+            let after = speed.get(t).copied().unwrap_or(f64::INFINITY);
+            peak > 0.0
+                && before.min(after) <= still_below
+                && position[t] > margin
+                && position[t] < widest - margin
+        })
+        .collect();
+    let mut hold = vec![false; n];
+    for (first, last) in segments(&candidate) {
+        if !(first..=last).any(|t| command[t] < config.gripper_closed_below) {
+            continue;
+        }
+        hold[first..=last].iter_mut().for_each(|h| *h = true);
+    }
+    hold
 }
 
 /// Weighted ridge least squares (ridge per unit of total weight; none on the last, constant column).
@@ -542,6 +646,8 @@ struct ModelInputs<'a> {
     velocity: &'a [Vec<f64>],
     acceleration: &'a [Vec<f64>],
     counts: Counts,
+    /// Lower bound of each monitored joint's σ, N·m.
+    floor: &'a [f64],
 }
 
 /// Fit friction and AR models on the steps marked `free`, then run the online detector.
@@ -602,7 +708,7 @@ fn run_pass(
                     .iter()
                     .map(|&t| residual_of(&coefs, t, k))
                     .collect();
-                (1.4826 * median_abs(&anchor)).max(config.sigma_floor)
+                (1.4826 * median_abs(&anchor)).max(input.floor[k])
             })
             .collect();
         let widest = (0..steps)
@@ -656,7 +762,7 @@ fn run_pass(
         sigma.push(
             (innovations.norm_squared() / dof)
                 .sqrt()
-                .max(config.sigma_floor),
+                .max(input.floor[k]),
         );
         // mean-reverting form r_t − μ = Σ a_i (r_{t−i} − μ), kept stationary (a contact phase runs the
         // model on its own predictions, which then relax to the contact-free mean μ, not drift away)
@@ -683,6 +789,10 @@ fn run_pass(
     let mut in_contact = false;
     let (mut above, mut below) = (0usize, 0usize);
     let mut predictions = vec![0.0; nj];
+    // ψ weights of the AR model's forecast h steps ahead and their running Σψ² (h: steps since the
+    // last contact-free one): the forecast error's σ is the innovation σ times √Σψ²
+    let mut psi: Vec<Vec<f64>> = vec![vec![1.0]; nj];
+    let mut psi_sq = vec![1.0_f64; nj];
     for t in p..steps {
         let mut worst = 0.0_f64;
         for k in 0..nj {
@@ -692,7 +802,8 @@ fn run_pass(
                 pred += coef[i] * (history[k][i] - mean);
             }
             predictions[k] = pred;
-            let s = window_sigma(&windows[k], sigma[k], config.sigma_floor);
+            let s = window_sigma(&windows[k], sigma[k], input.floor[k]).max(sigma[k])
+                * psi_sq[k].sqrt();
             let z = ((residual[t][k] - pred) / s).abs();
             worst = worst.max(z);
         }
@@ -737,6 +848,15 @@ fn run_pass(
             };
             history[k].rotate_right(1);
             history[k][0] = value;
+            if clean {
+                psi[k].truncate(1);
+                psi_sq[k] = 1.0;
+            } else {
+                let h = psi[k].len();
+                let next: f64 = (1..=p.min(h)).map(|j| ar[k].0[j - 1] * psi[k][h - j]).sum();
+                psi[k].push(next);
+                psi_sq[k] += next * next;
+            }
             if clean {
                 windows[k].push_back(residual[t][k] - predictions[k]);
                 if windows[k].len() > counts.window {

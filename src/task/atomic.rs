@@ -93,6 +93,8 @@ pub struct AtomicFile {
     tmp: PathBuf,
     file: Option<BufWriter<File>>,
     overwrite: bool,
+    /// Moved into place: the temporary no longer exists.
+    committed: bool,
 }
 
 impl AtomicFile {
@@ -137,6 +139,7 @@ impl AtomicFile {
             tmp,
             file: Some(BufWriter::with_capacity(1 << 20, file)),
             overwrite: policy.overwrite,
+            committed: false,
         })
     }
 
@@ -156,7 +159,8 @@ impl AtomicFile {
             .ok_or_else(|| std::io::Error::other("the file was already committed"))
     }
 
-    /// Flush, fsync, move into place, fsync the directory; returns the size in bytes.
+    /// Flush, fsync, move into place, fsync the directory; returns the size in bytes. On an error
+    /// (a full disk while flushing, say) the temporary is removed like a dropped file's.
     pub fn commit(mut self) -> Result<u64, AtomicError> {
         let io = |path: &Path, what: &'static str| {
             let path = path.to_owned();
@@ -176,9 +180,11 @@ impl AtomicFile {
         if self.overwrite {
             std::fs::rename(&self.tmp, &self.target)
                 .map_err(io(&self.target, "cannot rename into place"))?;
+            self.committed = true;
         } else {
             std::fs::hard_link(&self.tmp, &self.target)
                 .map_err(io(&self.target, "cannot create (does it exist now?)"))?;
+            self.committed = true;
             std::fs::remove_file(&self.tmp).map_err(io(&self.tmp, "cannot remove"))?;
         }
         sync_dir(self.target.parent().unwrap_or(Path::new(".")))?;
@@ -203,7 +209,8 @@ impl Seek for AtomicFile {
 
 impl Drop for AtomicFile {
     fn drop(&mut self) {
-        if self.file.take().is_some() {
+        drop(self.file.take());
+        if !self.committed {
             let _ = std::fs::remove_file(&self.tmp);
         }
     }
@@ -342,6 +349,25 @@ mod tests {
         let _ = std::fs::remove_dir_all(&d);
         std::fs::create_dir_all(&d).unwrap();
         d
+    }
+
+    /// A commit that fails (here: the target appeared meanwhile; a full disk fails the same way while
+    /// flushing) removes its temporary.
+    #[test]
+    fn a_failed_commit_leaves_no_temporary() {
+        let d = scratch("failed");
+        let target = d.join("out.bin");
+        let mut f = AtomicFile::create(&target, &Policy::default()).unwrap();
+        f.write_all(b"mine").unwrap();
+        std::fs::write(&target, b"theirs").unwrap();
+        assert!(f.commit().is_err());
+        assert_eq!(std::fs::read(&target).unwrap(), b"theirs");
+        let names: Vec<_> = std::fs::read_dir(&d)
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name())
+            .collect();
+        assert_eq!(names.len(), 1, "{names:?}");
     }
 
     #[test]

@@ -302,6 +302,12 @@ impl Episode<'_> {
             shown = Some(self.report_images(ctx, &step, &arms, &record)?);
         }
         add(&mut self.stages, "render", t0);
+        // the writer needs the recorded joints only: the images (copied into the job) are dropped
+        // here, not held again for every state in flight
+        let step = Step {
+            cameras: Vec::new(),
+            ..step
+        };
         Ok(Item {
             record,
             replaced: Some((step, messages)),
