@@ -1,5 +1,7 @@
 //! Fuzz the readers of what users hand ropa — MCAP episodes (container, chunks, CDR messages, images),
-//! URDF files and task configs — with mutations of real inputs (bit flips, byte runs, truncations,
+//! URDF files, task configs and RLBench / PerAct2 low-dimensional records (the pickle reader; the seed
+//! `tests/fixtures/peract2_low_dim_obs.pkl` is `tests/python/make_peract2_episodes.py OUT --episodes 1
+//! --steps 2 --size 8 --protocol 4`, byte-reproducible) — with mutations of real inputs (bit flips, byte runs, truncations,
 //! spliced and duplicated ranges, out-of-range integers): each must give `Ok` or a clean `Err`, never
 //! a panic (in any thread) or an abort. Deterministic (ChaCha8, fixed seeds). Every case that ever
 //! failed is kept in `tests/fixtures/fuzz/` and replayed first.
@@ -180,5 +182,17 @@ fn task_configs() {
     fuzz("config", text.as_bytes(), iterations(1500), |bytes| {
         std::fs::write(&path, bytes).unwrap();
         let _ = ropa::task::Task::load(&path);
+    });
+}
+
+#[test]
+fn rlbench_records() {
+    let seed = std::fs::read(root().join("tests/fixtures/peract2_low_dim_obs.pkl")).unwrap();
+    let dir = scratch("rlbench");
+    let path = dir.join("low_dim_obs.pkl");
+    fuzz("pickle", &seed, iterations(3000), |bytes| {
+        let _ = ropa::dataset::pickle::load(bytes, ropa::dataset::rlbench::CLASSES);
+        std::fs::write(&path, bytes).unwrap();
+        let _ = ropa::dataset::rlbench::read_record(&dir);
     });
 }

@@ -1,16 +1,20 @@
 //! `ropa inspect FILE.mcap [--json]`: topics, counts, duration, cameras, joint names and the goal of
 //! an MCAP file; on a damaged file, what is wrong, where and how much is readable (exit 1).
+//! `ropa inspect EPISODE_DIR [--json]`: an RLBench / PerAct2 episode folder: its record (steps, goals,
+//! arms, cameras in OpenCV convention) and every frame read; a missing or unreadable frame, a size
+//! that changes or a frame count that disagrees with the record is listed (exit 1).
 
 use std::path::PathBuf;
 
 use anyhow::Context;
 
+use crate::dataset::rlbench;
 use crate::episode::{inspect_file, Inspection};
 
 /// Flags of `ropa inspect`.
 #[derive(Debug, clap::Args)]
 pub struct InspectArgs {
-    /// The MCAP file.
+    /// The MCAP file, or an RLBench / PerAct2 episode folder (holding low_dim_obs.pkl).
     pub file: PathBuf,
     /// Print JSON instead of text.
     #[arg(long)]
@@ -31,16 +35,18 @@ pub struct Damaged {
 
 /// Run `ropa inspect`.
 pub fn run(args: &InspectArgs) -> anyhow::Result<()> {
+    if args.file.is_dir() {
+        if rlbench::is_episode_dir(&args.file) {
+            return run_rlbench(args);
+        }
+        anyhow::bail!(
+            "{}: a folder without low_dim_obs.pkl (give an MCAP file or an RLBench episode folder)",
+            args.file.display()
+        );
+    }
     let report =
         inspect_file(&args.file).with_context(|| format!("inspecting {}", args.file.display()))?;
-    if args.json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&report).context("serialising the report")?
-        );
-    } else {
-        print!("{}", text(&report));
-    }
+    print_report(&report, args.json, text)?;
     match &report.damage {
         Some(d) => Err(Damaged {
             file: args.file.display().to_string(),
@@ -53,6 +59,23 @@ pub fn run(args: &InspectArgs) -> anyhow::Result<()> {
         .into()),
         None => Ok(()),
     }
+}
+
+/// The report as JSON or as text on stdout.
+fn print_report<T: serde::Serialize>(
+    report: &T,
+    json: bool,
+    text: fn(&T) -> String,
+) -> anyhow::Result<()> {
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(report).context("serialising the report")?
+        );
+    } else {
+        print!("{}", text(report));
+    }
+    Ok(())
 }
 
 fn text(r: &Inspection) -> String {
@@ -114,6 +137,69 @@ fn text(r: &Inspection) -> String {
             "DAMAGED at byte {} ({} record): {}\n  readable before the damage: {} messages in {} chunks",
             d.offset, d.record, d.problem, r.messages, r.chunks
         );
+    }
+    s
+}
+
+/// An RLBench / PerAct2 episode folder has problems; the report was printed.
+#[derive(Debug, thiserror::Error)]
+#[error("{dir}: {count} problem(s), the first: {first}")]
+pub struct EpisodeProblems {
+    dir: String,
+    count: usize,
+    first: String,
+}
+
+fn run_rlbench(args: &InspectArgs) -> anyhow::Result<()> {
+    let report = rlbench::inspect(&args.file)?;
+    print_report(&report, args.json, rlbench_text)?;
+    match report.problems.first() {
+        Some(first) => Err(EpisodeProblems {
+            dir: args.file.display().to_string(),
+            count: report.problems.len(),
+            first: first.clone(),
+        }
+        .into()),
+        None => Ok(()),
+    }
+}
+
+fn rlbench_text(r: &rlbench::Inspection) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(s, "episode:  {} (RLBench / PerAct2)", r.dir.display());
+    let _ = writeln!(s, "steps:    {}", r.steps);
+    let variation = r.variation.map_or("(none)".to_string(), |v| v.to_string());
+    let _ = writeln!(
+        s,
+        "variation {variation}; goals: {}",
+        r.descriptions.join(" | ")
+    );
+    for a in &r.arms {
+        let _ = writeln!(
+            s,
+            "  {:<5} {} joints, velocities {}, forces {}, actions {}, gripper open {} / closed {} steps",
+            a.side, a.joints, a.velocities, a.forces, a.actions, a.open_steps, a.closed_steps
+        );
+    }
+    let _ = writeln!(s, "cameras:");
+    for c in &r.cameras {
+        let range = c
+            .depth_range_m
+            .map_or("-".to_string(), |(a, b)| format!("{a:.3}..{b:.3} m"));
+        let ([w, h], [fx, fy, cx, cy], [near, far]) = (c.size, c.k, c.clip_m);
+        let _ = writeln!(
+            s,
+            "  {:<20} {w}x{h} fx {fx:.3} fy {fy:.3} cx {cx:.3} cy {cy:.3} near {near} far {far}{}; frames rgb {} depth {} mask {}; depth {range}",
+            c.name,
+            if c.moving { ", moving" } else { "" },
+            c.rgb_frames,
+            c.depth_frames,
+            c.mask_frames
+        );
+    }
+    for p in &r.problems {
+        let _ = writeln!(s, "PROBLEM: {p}");
     }
     s
 }

@@ -1,0 +1,8 @@
+//! Datasets in other people's formats.
+//!
+//! - [`rlbench`]: RLBench / PerAct2 episode folders (the paper's own benchmark data): the pickled
+//!   low-dimensional record read by [`pickle`], which runs no pickle code, the per-camera PNGs and
+//!   RLBench's 24-bit depth code, and [`rlbench::inspect`] behind `ropa inspect EPISODE_DIR`.
+
+pub mod pickle;
+pub mod rlbench;
