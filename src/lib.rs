@@ -23,7 +23,7 @@
 //! | [`pose`] | the bridge rig arm + joint state → [`render::ArmSkeleton`] (joint frames with z = axis, coincident joints merged, TCP, gripper), the `[skeleton]` table | render, robot |
 //! | [`synth`] | the only pyo3 user: embedded interpreter in the project venv, numpy batches, [`synth::SynthError`] | — |
 //! | [`render`] | headless wgpu context, skeleton renderer (ropa/openpose/white), 2×2 tiling, overlay, shaded RGB + metric depth, `shaders/*.wgsl` | camera |
-//! | [`dataset`] | other people's formats: RLBench / PerAct2 episode folders (a pickle reader that runs no code, the typed record, RLBench's 24-bit depth code, the inspection) | camera |
+//! | [`dataset`] | other people's formats: RLBench / PerAct2 episode folders (a pickle reader that runs no code, the typed record, RLBench's 24-bit depth code, the inspection, the episode as ropa's model) | episode, camera |
 //! | [`episode`] | ROS 2 MCAP read/write, CDR messages, typed [`episode::Episode`] with a format version | camera |
 //! | [`camera`] | the one camera type: pinhole intrinsics, distortion, pose (OpenCV axes), clip range | — |
 //! | [`robot`] | URDF → immutable [`robot::RobotModel`]; [`robot::RobotData`] scratch; FK, Jacobians, IK, RNEA; bimanual rig | — |

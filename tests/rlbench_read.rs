@@ -527,3 +527,111 @@ fn a_patched_record_changes_only_the_patched_fields() {
         "{e}"
     );
 }
+
+/// `ropa convert`: an RLBench episode becomes an MCAP episode that ropa's reader gives back value
+/// for value (joints, velocities, efforts, finger travel, actions exactly; RGB pixel for pixel; depth
+/// as the decoded metres; cameras projecting like PyRep's); the fixed cameras are taken, a moving
+/// one asked for is refused by name, and an existing output is never replaced without `--force`.
+#[test]
+fn ropa_convert_writes_an_mcap_episode_ropa_reads_back() {
+    let Some(py) = python() else { return };
+    let (out, _) = made(
+        &py,
+        "peract2-convert",
+        &["--episodes", "1", "--steps", "3", "--size", "16"],
+    );
+    let dir = episode(&out, 0);
+    let mcap = out.join("episode0.mcap");
+    let convert = |extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_ropa"))
+            .args(["convert", "--in"])
+            .arg(&dir)
+            .arg("--out")
+            .arg(&mcap)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let run = convert(&[]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+
+    let record = rlbench::read_record(&dir).unwrap();
+    let (_, config, chosen) =
+        rlbench::episode_layout(&record, &rlbench::EpisodeOptions::default()).unwrap();
+    let names: Vec<&str> = chosen.iter().map(|&c| record.cameras[c].as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "front",
+            "over_shoulder_left",
+            "over_shoulder_right",
+            "overhead"
+        ]
+    );
+    let episode = ropa::episode::read_episode(&mcap, &config).unwrap();
+    assert_eq!(episode.steps.len(), 3);
+    assert_eq!(episode.meta.language_goal.as_deref(), Some("lift the tray"));
+    for (t, (step, rec)) in episode.steps.iter().zip(&record.steps).enumerate() {
+        for (state, arm) in [(&step.left, &rec.left), (&step.right, &rec.right)] {
+            assert_eq!(state.positions, arm.joint_positions, "step {t}");
+            assert_eq!(&state.velocities, arm.joint_velocities.as_ref().unwrap());
+            assert_eq!(&state.efforts, arm.joint_forces.as_ref().unwrap());
+            assert_eq!(
+                state.gripper_position,
+                arm.gripper_joint_positions.as_ref().unwrap()[0]
+            );
+            assert_eq!(&state.action.joint_positions, arm.action.as_ref().unwrap());
+            assert_eq!(
+                state.action.gripper,
+                arm.gripper_open * rlbench::FINGER_OPEN_M
+            );
+        }
+        for (frame, (cam, &c)) in step
+            .cameras
+            .iter()
+            .zip(episode.meta.cameras.iter().zip(&chosen))
+        {
+            let name = &record.cameras[c];
+            let png = rlbench::image_path(&dir, name, rlbench::ImageKind::Rgb, t).unwrap();
+            assert_eq!(
+                frame.rgb,
+                rlbench::read_rgb(&png).unwrap(),
+                "{name} step {t}"
+            );
+            let rc = &rec.cameras[c];
+            let depth = rlbench::image_path(&dir, name, rlbench::ImageKind::Depth, t).unwrap();
+            let (_, _, metres) = rlbench::read_depth(&depth, rc.near, rc.far).unwrap();
+            assert_eq!(frame.depth.metres, metres, "{name} step {t}");
+            // the written camera projects a world point where PyRep's matrices do
+            let p = nalgebra::Point3::new(0.3, 0.05, 0.8);
+            let pc = rc.extrinsics.try_inverse().unwrap() * p.to_homogeneous();
+            let uvw = rc.intrinsics * pc.xyz();
+            let (u, v, _) = cam.project(&p).unwrap();
+            assert!(
+                (u - uvw.x / uvw.z).abs() < 1e-6 && (v - uvw.y / uvw.z).abs() < 1e-6,
+                "{name}"
+            );
+        }
+    }
+
+    // never replaced without --force; a moving camera is refused by name
+    let before = std::fs::read(&mcap).unwrap();
+    let again = convert(&[]);
+    assert!(!again.status.success());
+    assert_eq!(std::fs::read(&mcap).unwrap(), before);
+    let wrist = convert(&["--force", "--cameras", "front,wrist_left"]);
+    assert!(!wrist.status.success());
+    let err = String::from_utf8_lossy(&wrist.stderr);
+    assert!(err.contains("wrist_left") && err.contains("moves"), "{err}");
+    assert_eq!(std::fs::read(&mcap).unwrap(), before);
+    let forced = convert(&["--force", "--cameras", "front"]);
+    assert!(
+        forced.status.success(),
+        "{}",
+        String::from_utf8_lossy(&forced.stderr)
+    );
+}

@@ -11,6 +11,7 @@ use clap::{Parser, Subcommand};
 
 pub mod augment;
 pub mod contacts;
+pub mod convert;
 pub mod copy;
 pub mod demo;
 pub mod eval;
@@ -67,6 +68,8 @@ enum Command {
     Contacts(contacts::ContactsArgs),
     /// Generate the synthetic demo dataset with ground truth (or `render-truth` at other joints).
     DemoData(demo::DemoArgs),
+    /// Write an RLBench / PerAct2 episode folder as an MCAP episode.
+    Convert(convert::ConvertArgs),
     /// Read an episode and write it back with ropa's writer (interop tests, debugging).
     #[command(hide = true)]
     EpisodeCopy(copy::CopyArgs),
@@ -98,6 +101,7 @@ pub fn main() -> ExitCode {
         Command::ExportPairs(args) => train::run_export(&args),
         Command::Inspect(args) => inspect::run(&args),
         Command::EpisodeCopy(args) => copy::run(&args),
+        Command::Convert(args) => convert::run(&args),
         Command::RenderSkeleton(args) => render_skeleton::run(&args),
         Command::Contacts(args) => contacts::run(&args),
         Command::DemoData(args) => demo::run(&args),

@@ -2,7 +2,8 @@
 //!
 //! - [`rlbench`]: RLBench / PerAct2 episode folders (the paper's own benchmark data): the pickled
 //!   low-dimensional record read by [`pickle`], which runs no pickle code, the per-camera PNGs and
-//!   RLBench's 24-bit depth code, and [`rlbench::inspect`] behind `ropa inspect EPISODE_DIR`.
+//!   RLBench's 24-bit depth code, [`rlbench::inspect`] behind `ropa inspect EPISODE_DIR`, and the
+//!   episode as ropa's model behind `ropa convert`.
 
 pub mod pickle;
 pub mod rlbench;

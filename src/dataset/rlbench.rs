@@ -22,12 +22,21 @@
 //! `v = round(d01 · (2²⁴ − 1))`, `R = v >> 16`, `G = (v >> 8) & 255`, `B = v & 255` (its
 //! `float_array_to_rgb_image`; the byte split is exact, so a round trip loses only the rounding,
 //! at most half a step of `(far − near) / (2²⁴ − 1)`), and metres = `near + d01 · (far − near)`.
+//!
+//! [`episode_layout`] and [`episode_step`] give the episode as ropa's [`crate::episode`] model
+//! (`ropa convert`): Panda joint names, efforts from `joint_forces`, the gripper as one finger's
+//! travel, the fixed cameras.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry3, Matrix3, Matrix4, Rotation3, Translation3, UnitQuaternion};
 
 use crate::camera::Camera;
+use crate::episode::{
+    ArmAction, ArmInfo, ArmState, CameraConfig, CameraFrame, DepthImage, EpisodeConfig,
+    EpisodeMeta, Step,
+};
 
 use super::pickle::{self, NdArray, Value};
 
@@ -746,6 +755,227 @@ pub fn inspect(dir: &Path) -> Result<Inspection, RlbenchError> {
         arms,
         cameras,
         problems,
+    })
+}
+
+/// How an RLBench episode becomes ropa's episode model (`ropa convert`).
+#[derive(Debug, Clone)]
+pub struct EpisodeOptions {
+    /// Steps per second (RLBench's demos step the simulation at 20 Hz).
+    pub fps: f64,
+    /// The cameras to take, in this order; `None`: every camera that does not move.
+    pub cameras: Option<Vec<String>>,
+}
+
+impl Default for EpisodeOptions {
+    fn default() -> Self {
+        Self {
+            fps: 20.0,
+            cameras: None,
+        }
+    }
+}
+
+/// The recorded gripper value written for each arm: the travel of one Franka finger
+/// (`gripper_joint_positions[0]`, metres, 0.04 open), i.e. `[rig.*] gripper = { driver =
+/// "franka_finger_m" }`; the command is `gripper_open × 0.04` in the same units.
+pub const FINGER_OPEN_M: f64 = 0.04;
+
+fn panda_joints(side: &str) -> Vec<String> {
+    (1..=7).map(|i| format!("{side}_panda_joint{i}")).collect()
+}
+
+/// An RLBench episode as ropa's episode: the metadata, the `[episode]` table that names its topics
+/// (Panda joint names `left_panda_joint1…7`, grippers `left_panda_finger_joint1`, per camera
+/// `/<cam>/rgb`, `/<cam>/depth`, `/<cam>/camera_info` and the optical frame `<cam>_optical`), and
+/// the indices into [`Record::cameras`] of the cameras taken.
+pub fn episode_layout(
+    record: &Record,
+    options: &EpisodeOptions,
+) -> Result<(EpisodeMeta, EpisodeConfig, Vec<usize>), RlbenchError> {
+    let pkl = record.dir.join("low_dim_obs.pkl");
+    if !(options.fps.is_finite() && options.fps > 0.0 && options.fps <= 10_000.0) {
+        return fail(
+            &record.dir,
+            format!("fps {} (0 < fps ≤ 10000 expected)", options.fps),
+        );
+    }
+    let moves = |c: usize| {
+        let first = record.steps[0].cameras[c].extrinsics;
+        record
+            .steps
+            .iter()
+            .any(|s| (s.cameras[c].extrinsics - first).abs().max() > 1e-9)
+    };
+    let chosen: Vec<usize> = match &options.cameras {
+        None => (0..record.cameras.len()).filter(|&c| !moves(c)).collect(),
+        Some(names) => {
+            let mut v = Vec::with_capacity(names.len());
+            for name in names {
+                let Some(c) = record.cameras.iter().position(|n| n == name) else {
+                    return fail(
+                        &pkl,
+                        format!(
+                            "no camera `{name}` (the record has {})",
+                            record.cameras.join(", ")
+                        ),
+                    );
+                };
+                if moves(c) {
+                    return fail(
+                        &pkl,
+                        format!(
+                            "camera `{name}` moves with the arm: ropa's episodes hold fixed cameras \
+                             (leave it out)"
+                        ),
+                    );
+                }
+                v.push(c);
+            }
+            v
+        }
+    };
+    if chosen.is_empty() {
+        return fail(&pkl, "no fixed camera to take");
+    }
+    let mut cameras = Vec::with_capacity(chosen.len());
+    let mut configs = Vec::with_capacity(chosen.len());
+    for &c in &chosen {
+        let name = &record.cameras[c];
+        let Some(first) = image_path(&record.dir, name, ImageKind::Rgb, 0) else {
+            return fail(
+                &record.dir.join(format!("{name}_rgb")),
+                "no frame for step 0",
+            );
+        };
+        let img = read_png(&first)?;
+        let mut cam = record.steps[0].cameras[c]
+            .camera(name, img.width(), img.height())
+            .or_else(|e| fail(&pkl, e))?;
+        cam.frame_id = format!("{name}_optical");
+        configs.push(CameraConfig {
+            name: name.clone(),
+            image: format!("/{name}/rgb"),
+            depth: format!("/{name}/depth"),
+            camera_info: format!("/{name}/camera_info"),
+            optical_frame: cam.frame_id.clone(),
+        });
+        cameras.push(cam);
+    }
+    let config = EpisodeConfig {
+        reference_topic: configs[0].image.clone(),
+        left_joints: panda_joints("left"),
+        left_gripper_joint: "left_panda_finger_joint1".into(),
+        right_joints: panda_joints("right"),
+        right_gripper_joint: "right_panda_finger_joint1".into(),
+        cameras: configs,
+        ..EpisodeConfig::default()
+    };
+    let arm = |config: &EpisodeConfig, left: bool| ArmInfo {
+        joints: if left {
+            config.left_joints.clone()
+        } else {
+            config.right_joints.clone()
+        },
+        gripper_joint: if left {
+            config.left_gripper_joint.clone()
+        } else {
+            config.right_gripper_joint.clone()
+        },
+    };
+    let mut provenance = BTreeMap::new();
+    provenance.insert("source_format".into(), "rlbench".into());
+    provenance.insert("source".into(), record.dir.display().to_string());
+    provenance.insert("fps".into(), options.fps.to_string());
+    if let Some(v) = record.variation {
+        provenance.insert("variation".into(), v.to_string());
+    }
+    provenance.insert(
+        "gripper".into(),
+        "franka_finger_m: the travel of panda_finger_joint1 (0.04 m open); command = gripper_open × 0.04 m"
+            .into(),
+    );
+    let meta = EpisodeMeta {
+        format_version: crate::episode::EPISODE_FORMAT_VERSION,
+        language_goal: record.descriptions.first().cloned(),
+        arms: [arm(&config, true), arm(&config, false)],
+        cameras,
+        provenance,
+        source: Some(record.dir.clone()),
+        tf_static: BTreeMap::new(),
+    };
+    Ok((meta, config, chosen))
+}
+
+fn arm_state(arm: &ArmRecord) -> ArmState {
+    let finger = arm
+        .gripper_joint_positions
+        .as_ref()
+        .and_then(|g| g.first().copied())
+        .unwrap_or(arm.gripper_open * FINGER_OPEN_M);
+    ArmState {
+        positions: arm.joint_positions.clone(),
+        velocities: arm.joint_velocities.clone().unwrap_or_default(),
+        efforts: arm.joint_forces.clone().unwrap_or_default(),
+        gripper_position: finger,
+        action: ArmAction {
+            joint_positions: arm
+                .action
+                .clone()
+                .unwrap_or_else(|| arm.joint_positions.clone()),
+            gripper: arm.gripper_open * FINGER_OPEN_M,
+        },
+    }
+}
+
+/// Step `t` of the episode with the frames of the cameras `chosen` (from [`episode_layout`]), each
+/// checked against its camera's size.
+pub fn episode_step(
+    record: &Record,
+    meta: &EpisodeMeta,
+    chosen: &[usize],
+    t: usize,
+    fps: f64,
+) -> Result<Step, RlbenchError> {
+    let step = &record.steps[t];
+    let mut frames = Vec::with_capacity(chosen.len());
+    for (cam, &c) in meta.cameras.iter().zip(chosen) {
+        let path = |kind: ImageKind| {
+            image_path(&record.dir, &cam.name, kind, t).ok_or_else(|| RlbenchError {
+                path: record.dir.join(format!("{}_{}", cam.name, kind.word())),
+                what: format!("no frame for step {t}"),
+            })
+        };
+        let rgb_path = path(ImageKind::Rgb)?;
+        let rgb = read_rgb(&rgb_path)?;
+        let depth_path = path(ImageKind::Depth)?;
+        let rec = &step.cameras[c];
+        let (w, h, metres) = read_depth(&depth_path, rec.near, rec.far)?;
+        for (p, size) in [(&rgb_path, rgb.dimensions()), (&depth_path, (w, h))] {
+            if size != (cam.width, cam.height) {
+                return fail(
+                    p,
+                    format!(
+                        "{}×{}, the camera's frames are {}×{}",
+                        size.0, size.1, cam.width, cam.height
+                    ),
+                );
+            }
+        }
+        frames.push(CameraFrame {
+            rgb,
+            depth: DepthImage {
+                width: w,
+                height: h,
+                metres,
+            },
+        });
+    }
+    Ok(Step {
+        time_ns: (t as f64 * 1e9 / fps).round() as u64,
+        left: arm_state(&step.left),
+        right: arm_state(&step.right),
+        cameras: frames,
     })
 }
 
