@@ -621,7 +621,13 @@ fn ropa_convert_writes_an_mcap_episode_ropa_reads_back() {
     // never replaced without --force; a moving camera is refused by name
     let before = std::fs::read(&mcap).unwrap();
     let again = convert(&[]);
-    assert!(!again.status.success());
+    assert_eq!(
+        again.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
+    assert!(String::from_utf8_lossy(&again.stderr).contains("--force"));
     assert_eq!(std::fs::read(&mcap).unwrap(), before);
     let wrist = convert(&["--force", "--cameras", "front,wrist_left"]);
     assert!(!wrist.status.success());

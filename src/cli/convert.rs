@@ -43,6 +43,13 @@ pub fn run(args: &ConvertArgs) -> anyhow::Result<()> {
         ))
         .into());
     }
+    if args.out.exists() && !args.force {
+        return Err(UsageError(format!(
+            "--out {} exists: pass --force to replace it, or choose another --out",
+            args.out.display()
+        ))
+        .into());
+    }
     let options = EpisodeOptions {
         fps: args.fps,
         cameras: args.cameras.clone(),
