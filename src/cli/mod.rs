@@ -60,7 +60,7 @@ enum Command {
     TrainControlnet(train::TrainArgs),
     /// Export a task's episodes as training pairs (images, skeletons, depth, goal) for ropa_synth.
     ExportPairs(train::ExportArgs),
-    /// Describe an MCAP file: topics, counts, duration, cameras, joints, goal; report damage.
+    /// Describe an MCAP file (topics, counts, duration, cameras, joints, goal; damage) or an RLBench / PerAct2 episode folder.
     Inspect(inspect::InspectArgs),
     /// Render the skeleton of the recorded joint state at one step, at the episode's camera calibration.
     RenderSkeleton(render_skeleton::RenderSkeletonArgs),
