@@ -15,15 +15,15 @@
 //! | module | owns | may import |
 //! |---|---|---|
 //! | [`cli`] | flags (clap) → calls; exit codes; nothing else | everything |
-//! | [`pipeline`] | the jobs as one-way chains of stage files with typed records: contact stage, `ropa augment` (produce → synthesise → write, manifest, resume, shards), `ropa merge`, Slurm scripts and `--devices`, report, `ropa eval`, training-pair export, views of an episode | task, demo, contact, perturb, pose, render, synth, episode, robot, camera |
+//! | [`pipeline`] | the jobs as one-way chains of stage files with typed records: contact stage, `ropa augment` (produce → synthesise → write, manifest, resume, shards), `ropa merge`, Slurm scripts and `--devices`, report, `ropa eval`, training-pair export, views of an episode | task, demo, dataset, contact, perturb, pose, render, synth, episode, robot, camera |
 //! | [`demo`] | `ropa demo-data`: synthetic bimanual episodes with known truth (motion, efforts, RGB-D, scene record), render-truth | task, render, episode, robot, camera |
-//! | [`task`] | the validated task config ([`task::Task`]), one [`task::JointMap`], the usage/config error type, atomic file output, seed derivation | contact, perturb, pose, episode, robot |
+//! | [`task`] | the validated task config ([`task::Task`]), one [`task::JointMap`], the usage/config error type, atomic file output, seed derivation | contact, perturb, pose, dataset, episode, robot |
 //! | [`contact`] | torque residuals (RNEA + friction + AR) and the per-arm contact detector, its `[contact]` table | robot |
 //! | [`perturb`] | seeded samplers, contact-state optimisation (clarabel projection, dual annealing), constraint checks, action labels, its `[perturb]` table | robot |
 //! | [`pose`] | the bridge rig arm + joint state → [`render::ArmSkeleton`] (joint frames with z = axis, coincident joints merged, TCP, gripper), the `[skeleton]` table | render, robot |
 //! | [`synth`] | the only pyo3 user: embedded interpreter in the project venv, numpy batches, [`synth::SynthError`] | — |
 //! | [`render`] | headless wgpu context, skeleton renderer (ropa/openpose/white), 2×2 tiling, overlay, shaded RGB + metric depth, `shaders/*.wgsl` | camera |
-//! | [`dataset`] | other people's formats: RLBench / PerAct2 episode folders (a pickle reader that runs no code, the typed record, RLBench's 24-bit depth code, the inspection, the episode as ropa's model) | episode, camera |
+//! | [`dataset`] | other people's formats: RLBench / PerAct2 episode folders (a pickle reader that runs no code, the typed record, in-place record edits, RLBench's 24-bit depth code, the inspection, the episode as ropa's model, the folders of a dataset) | episode, camera |
 //! | [`episode`] | ROS 2 MCAP read/write, CDR messages, typed [`episode::Episode`] with a format version | camera |
 //! | [`camera`] | the one camera type: pinhole intrinsics, distortion, pose (OpenCV axes), clip range | — |
 //! | [`robot`] | URDF → immutable [`robot::RobotModel`]; [`robot::RobotData`] scratch; FK, Jacobians, IK, RNEA; bimanual rig | — |

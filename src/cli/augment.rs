@@ -112,13 +112,16 @@ pub fn run(args: &AugmentArgs) -> anyhow::Result<()> {
             .map(|n| format!("; torch used {n} CPU thread(s)"))
             .unwrap_or_default()
     );
-    println!(
-        "dataset: {}/augmented (copies) and {}/original; manifest: {}/manifest.json; report: {}/report/index.html",
-        args.out.display(),
-        args.out.display(),
-        args.out.display(),
-        args.out.display()
-    );
+    let o = args.out.display();
+    if task.format == crate::task::DatasetFormat::Rlbench {
+        println!(
+            "dataset: {o}/rlbench (the episode folders and their augmented copies, in the input's layout); MCAP: {o}/augmented and {o}/original; manifest: {o}/manifest.json; report: {o}/report/index.html"
+        );
+    } else {
+        println!(
+            "dataset: {o}/augmented (copies) and {o}/original; manifest: {o}/manifest.json; report: {o}/report/index.html"
+        );
+    }
     if !manifest.failed.is_empty() {
         anyhow::bail!(
             "{} episode(s) failed and were skipped (each named above; listed in {}/manifest.json)",

@@ -53,6 +53,7 @@ pub fn run(args: &ConvertArgs) -> anyhow::Result<()> {
     let options = EpisodeOptions {
         fps: args.fps,
         cameras: args.cameras.clone(),
+        layout: None,
     };
     let record = rlbench::read_record(&args.input)?;
     let (meta, config, chosen) = rlbench::episode_layout(&record, &options)?;

@@ -22,6 +22,8 @@
 //! `v = round(d01 · (2²⁴ − 1))`, `R = v >> 16`, `G = (v >> 8) & 255`, `B = v & 255` (its
 //! `float_array_to_rgb_image`; the byte split is exact, so a round trip loses only the rounding,
 //! at most half a step of `(far − near) / (2²⁴ − 1)`), and metres = `near + d01 · (far − near)`.
+//! The far code (`0xFFFFFF`: the ray met nothing within the clip range) is ropa's invalid depth
+//! (NaN, as a depth camera's missing return), both ways.
 //!
 //! [`episode_layout`] and [`episode_step`] give the episode as ropa's [`crate::episode`] model
 //! (`ropa convert`): Panda joint names, efforts from `joint_forces`, the gripper as one finger's
@@ -123,6 +125,103 @@ pub struct Record {
 /// Whether `dir` is an RLBench episode folder (it holds `low_dim_obs.pkl`).
 pub fn is_episode_dir(dir: &Path) -> bool {
     dir.join("low_dim_obs.pkl").is_file()
+}
+
+/// The most episode folders one dataset path may hold.
+pub const MAX_EPISODES: usize = 1_000_000;
+
+/// The episode folders under a dataset path, in order: the path itself when it is an episode
+/// folder; else the `episode<N>` folders of `path/episodes/`, `path/all_variations/episodes/`,
+/// `path/variation<k>/episodes/` and of `path` itself, sorted by folder then by `N`.
+pub fn episode_dirs(path: &Path) -> Result<Vec<PathBuf>, RlbenchError> {
+    if is_episode_dir(path) {
+        return Ok(vec![path.to_path_buf()]);
+    }
+    let mut folders = vec![
+        path.to_path_buf(),
+        path.join("episodes"),
+        path.join("all_variations").join("episodes"),
+    ];
+    let mut variations: Vec<(u64, PathBuf)> = std::fs::read_dir(path)
+        .or_else(|e| fail(path, format!("cannot be read: {e}")))?
+        .flatten()
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let k = name.strip_prefix("variation")?.parse::<u64>().ok()?;
+            Some((k, e.path().join("episodes")))
+        })
+        .collect();
+    variations.sort();
+    folders.extend(variations.into_iter().map(|(_, p)| p));
+    let mut dirs = Vec::new();
+    for folder in folders {
+        let Ok(entries) = std::fs::read_dir(&folder) else {
+            continue;
+        };
+        let mut numbered: Vec<(u64, PathBuf)> = entries
+            .flatten()
+            .filter_map(|e| {
+                let name = e.file_name().to_string_lossy().into_owned();
+                let n = name.strip_prefix("episode")?.parse::<u64>().ok()?;
+                is_episode_dir(&e.path()).then(|| (n, e.path()))
+            })
+            .collect();
+        numbered.sort();
+        dirs.extend(numbered.into_iter().map(|(_, p)| p));
+        if dirs.len() > MAX_EPISODES {
+            return fail(path, format!("more than {MAX_EPISODES} episode folders"));
+        }
+    }
+    if dirs.is_empty() {
+        return fail(
+            path,
+            "no RLBench episode folder (episode<N>/ holding low_dim_obs.pkl) here or under \
+             episodes/, all_variations/episodes/ or variation<k>/episodes/",
+        );
+    }
+    Ok(dirs)
+}
+
+/// Where an episode folder sits in PerAct2's layout: `(task, variation folder, N)` for
+/// `<task>/<all_variations | variation<k>>/episodes/episode<N>`; `None` elsewhere.
+pub fn layout_of(dir: &Path) -> Option<(String, String, u64)> {
+    let name = |p: &Path| p.file_name().map(|n| n.to_string_lossy().into_owned());
+    let n = name(dir)?.strip_prefix("episode")?.parse::<u64>().ok()?;
+    let episodes = dir.parent()?;
+    if name(episodes)? != "episodes" {
+        return None;
+    }
+    let variation = episodes.parent()?;
+    let v = name(variation)?;
+    if !(v == "all_variations"
+        || v.strip_prefix("variation")
+            .is_some_and(|k| k.parse::<u64>().is_ok()))
+    {
+        return None;
+    }
+    Some((name(variation.parent()?)?, v, n))
+}
+
+/// A PNG of an RGB image (what replaces a step's `<cam>_rgb/` frame).
+pub fn rgb_png(image: &image::RgbImage) -> Result<Vec<u8>, String> {
+    let mut out = std::io::Cursor::new(Vec::new());
+    image
+        .write_to(&mut out, image::ImageFormat::Png)
+        .map_err(|e| format!("cannot encode PNG: {e}"))?;
+    Ok(out.into_inner())
+}
+
+/// A PNG of depth in metres in RLBench's 24-bit code between `near` and `far` (a `<cam>_depth/` frame).
+pub fn depth_png(
+    width: u32,
+    height: u32,
+    metres: &[f32],
+    near: f64,
+    far: f64,
+) -> Result<Vec<u8>, String> {
+    let image = image::RgbImage::from_raw(width, height, encode_depth(metres, near, far))
+        .ok_or_else(|| format!("{} depth values for {width}×{height}", metres.len()))?;
+    rgb_png(&image)
 }
 
 fn load_pickle(path: &Path) -> Result<Value, RlbenchError> {
@@ -472,6 +571,12 @@ impl RecordFile {
         Ok(())
     }
 
+    /// Whether the record holds `field` of arm `side` at step `t` as an array (optional fields:
+    /// velocities, forces, the gripper matrix, finger positions, the action).
+    pub fn has(&self, t: usize, side: &str, field: ArmField) -> bool {
+        self.array(t, side, field).is_some()
+    }
+
     fn array(&self, t: usize, side: &str, field: ArmField) -> Option<&NdArray> {
         let obs = self.value.get("_observations")?.as_seq()?.get(t)?;
         match field {
@@ -558,18 +663,27 @@ pub fn read_depth(path: &Path, near: f64, far: f64) -> Result<(u32, u32, Vec<f32
     Ok((w, h, decode_depth(rgb.as_raw(), near, far)))
 }
 
-/// RLBench's 24-bit code to metres.
+/// The 24-bit code of the far clip plane: the ray met nothing within the clip range. It is ropa's
+/// invalid depth (NaN), both ways: [`decode_depth`] reads it as NaN, [`encode_depth`] writes NaN as it.
+pub const FAR_CODE: u32 = 0xFF_FF_FF;
+
+/// RLBench's 24-bit code to metres; the far code ([`FAR_CODE`]) is NaN (nothing within the clip
+/// range, as a depth sensor's missing return).
 pub fn decode_depth(rgb: &[u8], near: f64, far: f64) -> Vec<f32> {
     rgb.chunks_exact(3)
         .map(|p| {
             let v = (u32::from(p[0]) << 16) | (u32::from(p[1]) << 8) | u32::from(p[2]);
-            (near + f64::from(v) / DEPTH_SCALE * (far - near)) as f32
+            if v == FAR_CODE {
+                f32::NAN
+            } else {
+                (near + f64::from(v) / DEPTH_SCALE * (far - near)) as f32
+            }
         })
         .collect()
 }
 
 /// Metres to RLBench's 24-bit code, exactly as its `float_array_to_rgb_image` does it
-/// (`floor(x · scale + 0.5)` clipped to 24 bits; non-finite depth is written as far).
+/// (`floor(x · scale + 0.5)` clipped to 24 bits); invalid depth (NaN) is written as the far code.
 pub fn encode_depth(metres: &[f32], near: f64, far: f64) -> Vec<u8> {
     let mut out = Vec::with_capacity(metres.len() * 3);
     for &d in metres {
@@ -697,7 +811,7 @@ pub fn inspect(dir: &Path) -> Result<Inspection, RlbenchError> {
                 let cam = &record.steps[t].cameras[c];
                 let read = match kind {
                     ImageKind::Depth => read_depth(&path, cam.near, cam.far).map(|(w, h, d)| {
-                        for &x in &d {
+                        for &x in d.iter().filter(|x| x.is_finite()) {
                             range = Some(range.map_or((x, x), |(a, b)| (a.min(x), b.max(x))));
                         }
                         (w, h)
@@ -765,6 +879,9 @@ pub struct EpisodeOptions {
     pub fps: f64,
     /// The cameras to take, in this order; `None`: every camera that does not move.
     pub cameras: Option<Vec<String>>,
+    /// The `[episode]` table of a task: the episode takes its joint names, topics and cameras
+    /// (in its order, `cameras` is then ignored). `None`: Panda names, `/<cam>/rgb` topics.
+    pub layout: Option<EpisodeConfig>,
 }
 
 impl Default for EpisodeOptions {
@@ -772,6 +889,7 @@ impl Default for EpisodeOptions {
         Self {
             fps: 20.0,
             cameras: None,
+            layout: None,
         }
     }
 }
@@ -807,7 +925,11 @@ pub fn episode_layout(
             .iter()
             .any(|s| (s.cameras[c].extrinsics - first).abs().max() > 1e-9)
     };
-    let chosen: Vec<usize> = match &options.cameras {
+    let wanted: Option<Vec<String>> = match &options.layout {
+        Some(l) => Some(l.cameras.iter().map(|c| c.name.clone()).collect()),
+        None => options.cameras.clone(),
+    };
+    let chosen: Vec<usize> = match &wanted {
         None => (0..record.cameras.len()).filter(|&c| !moves(c)).collect(),
         Some(names) => {
             let mut v = Vec::with_capacity(names.len());
@@ -852,24 +974,52 @@ pub fn episode_layout(
         let mut cam = record.steps[0].cameras[c]
             .camera(name, img.width(), img.height())
             .or_else(|e| fail(&pkl, e))?;
-        cam.frame_id = format!("{name}_optical");
-        configs.push(CameraConfig {
+        let camera_config = match &options.layout {
+            Some(l) => l.cameras.iter().find(|k| &k.name == name).cloned(),
+            None => None,
+        }
+        .unwrap_or_else(|| CameraConfig {
             name: name.clone(),
             image: format!("/{name}/rgb"),
             depth: format!("/{name}/depth"),
             camera_info: format!("/{name}/camera_info"),
-            optical_frame: cam.frame_id.clone(),
+            optical_frame: format!("{name}_optical"),
         });
+        cam.frame_id = camera_config.optical_frame.clone();
+        configs.push(camera_config);
         cameras.push(cam);
     }
-    let config = EpisodeConfig {
-        reference_topic: configs[0].image.clone(),
-        left_joints: panda_joints("left"),
-        left_gripper_joint: "left_panda_finger_joint1".into(),
-        right_joints: panda_joints("right"),
-        right_gripper_joint: "right_panda_finger_joint1".into(),
-        cameras: configs,
-        ..EpisodeConfig::default()
+    let config = match &options.layout {
+        Some(l) => {
+            for (side, names, arm) in [
+                ("left", &l.left_joints, &record.steps[0].left),
+                ("right", &l.right_joints, &record.steps[0].right),
+            ] {
+                if names.len() != arm.joint_positions.len() {
+                    return fail(
+                        &pkl,
+                        format!(
+                            "step 0: {side}.joint_positions: {} values, the task's episode.{side}_joints names {}",
+                            arm.joint_positions.len(),
+                            names.len()
+                        ),
+                    );
+                }
+            }
+            EpisodeConfig {
+                cameras: configs,
+                ..l.clone()
+            }
+        }
+        None => EpisodeConfig {
+            reference_topic: configs[0].image.clone(),
+            left_joints: panda_joints("left"),
+            left_gripper_joint: "left_panda_finger_joint1".into(),
+            right_joints: panda_joints("right"),
+            right_gripper_joint: "right_panda_finger_joint1".into(),
+            cameras: configs,
+            ..EpisodeConfig::default()
+        },
     };
     let arm = |config: &EpisodeConfig, left: bool| ArmInfo {
         joints: if left {

@@ -6,6 +6,7 @@
 //! ```toml
 //! [dataset]
 //! path = "../out/demo"        # a directory of episode_*.mcap files, or one .mcap file
+//! # format = "rlbench"        # RLBench / PerAct2 episode folders (detected); fps = 20
 //!
 //! [rig.left] …                # see robot::rig
 //! [rig.right] …
@@ -62,8 +63,25 @@ pub fn error_chain(err: &anyhow::Error) -> String {
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct DatasetConfig {
-    /// A directory of `*.mcap` episodes, or one `.mcap` file.
+    /// A directory of `*.mcap` episodes or one `.mcap` file; for `rlbench`, an RLBench / PerAct2
+    /// task folder (`<task>/all_variations/episodes/episode<N>/`, `variation<k>/episodes/`), an
+    /// `episodes/` folder or one episode folder.
     pub path: PathBuf,
+    /// `mcap` or `rlbench`; detected from the path when not given (a path holding RLBench episode
+    /// folders and no `.mcap` file is `rlbench`).
+    pub format: Option<DatasetFormat>,
+    /// Steps per second of an `rlbench` dataset (RLBench's demos: 20).
+    pub fps: Option<f64>,
+}
+
+/// The formats `[dataset] format` names.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum DatasetFormat {
+    /// ROS 2 MCAP episodes.
+    Mcap,
+    /// RLBench / PerAct2 episode folders (`ropa augment` converts them, augments, and writes them back).
+    Rlbench,
 }
 
 /// The whole file, as written.
@@ -98,6 +116,8 @@ pub struct Task {
     pub rig: Rig,
     /// The dataset path, resolved against the config's directory.
     pub dataset: Option<PathBuf>,
+    /// The dataset's format (given or detected; `mcap` without a dataset).
+    pub format: DatasetFormat,
     /// Recorded joint values ↔ arm model `q`.
     pub joints: JointMap,
 }
@@ -148,6 +168,38 @@ impl Task {
                 dir.join(&d.path)
             }
         });
+        let format = match (&file.dataset, &dataset) {
+            (
+                Some(DatasetConfig {
+                    format: Some(f), ..
+                }),
+                _,
+            ) => *f,
+            (_, Some(p)) if !p.is_file() && crate::dataset::rlbench::episode_dirs(p).is_ok() => {
+                let has_mcap = std::fs::read_dir(p).is_ok_and(|it| {
+                    it.flatten()
+                        .any(|e| e.path().extension().is_some_and(|x| x == "mcap"))
+                });
+                if has_mcap {
+                    DatasetFormat::Mcap
+                } else {
+                    DatasetFormat::Rlbench
+                }
+            }
+            _ => DatasetFormat::Mcap,
+        };
+        if let Some(fps) = file.dataset.as_ref().and_then(|d| d.fps) {
+            if format != DatasetFormat::Rlbench {
+                return Err(bad(
+                    "dataset.fps is for format = \"rlbench\" (MCAP episodes carry their own times)"
+                        .into(),
+                )
+                .into());
+            }
+            if !(fps.is_finite() && fps > 0.0 && fps <= 10_000.0) {
+                return Err(bad(format!("dataset.fps = {fps}: 0 < fps ≤ 10000 expected")).into());
+            }
+        }
         let e = &file.episode;
         for (side, joints) in [(Side::Left, &e.left_joints), (Side::Right, &e.right_joints)] {
             let arm = rig.arm(side);
@@ -177,6 +229,7 @@ impl Task {
             text,
             rig,
             dataset,
+            format,
             joints,
         })
     }
@@ -260,9 +313,35 @@ impl Task {
         })
     }
 
-    /// The episode files of the dataset, sorted by name.
+    /// Steps per second of an `rlbench` dataset (`[dataset] fps`, default 20).
+    pub fn rlbench_fps(&self) -> f64 {
+        self.file
+            .dataset
+            .as_ref()
+            .and_then(|d| d.fps)
+            .unwrap_or(20.0)
+    }
+
+    /// The episode folders of an `rlbench` dataset, in order.
+    pub fn episode_dirs(&self) -> anyhow::Result<Vec<PathBuf>> {
+        let path = self.dataset_path()?;
+        crate::dataset::rlbench::episode_dirs(path).map_err(|e| {
+            UsageError(format!("config {}: dataset.path: {e}", self.path.display())).into()
+        })
+    }
+
+    /// The episode files of an MCAP dataset, sorted by name (an `rlbench` dataset is refused: only
+    /// `ropa augment` takes one; `ropa convert` makes MCAP episodes of it for the other commands).
     pub fn episode_files(&self) -> anyhow::Result<Vec<PathBuf>> {
         let path = self.dataset_path()?;
+        if self.format == DatasetFormat::Rlbench {
+            return Err(UsageError(format!(
+                "config {}: dataset {} is RLBench episode folders: `ropa augment` takes them; for this command convert them first (`ropa convert --in EPISODE_DIR --out FILE.mcap`)",
+                self.path.display(),
+                path.display()
+            ))
+            .into());
+        }
         if path.is_file() {
             return Ok(vec![path.to_path_buf()]);
         }

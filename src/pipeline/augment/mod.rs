@@ -26,6 +26,9 @@
 //! DIR/timing.json                   time per stage of the last run (the only file that varies run to run)
 //! ```
 //!
+//! An RLBench / PerAct2 dataset (`[dataset] format = "rlbench"`) is converted first and written back
+//! in its own layout afterwards ([`rlbench`]: `DIR/converted/`, `DIR/rlbench/`).
+//!
 //! Concurrency: the producer runs ahead of synthesis and sends batches of `[augment] synth_batch`
 //! replaced states over a bounded channel; at most `[augment] frames_in_flight` steps are held between
 //! reading and writing, whatever the episode length. The time the synthesis stage waits for the CPU
@@ -40,6 +43,7 @@ mod composite;
 pub mod output;
 mod produce;
 pub mod records;
+pub mod rlbench;
 mod synthesise;
 mod write;
 
@@ -63,7 +67,7 @@ use synthesise::Models;
 use write::Current;
 
 use crate::task::jobs::OnBadEpisode;
-use crate::task::{atomic, Task, UsageError};
+use crate::task::{atomic, DatasetFormat, Task, UsageError};
 
 /// Flags of `ropa augment`.
 #[derive(Debug, Clone)]
@@ -199,7 +203,39 @@ pub fn run(task: &Task, options: &AugmentOptions) -> anyhow::Result<(Summary, Ma
     let wall = Instant::now();
     let out = options.out.clone();
     // every check that can refuse comes before anything is written or removed
-    let all_files = input_files(task, &out)?;
+    let folders = match task.format {
+        DatasetFormat::Mcap => None,
+        DatasetFormat::Rlbench => {
+            if options.shard.is_some() {
+                return Err(UsageError(
+                    "--shard / --devices: not yet for [dataset] format = \"rlbench\" (augment the dataset in one process, or split its episode folders into several datasets)".into(),
+                )
+                .into());
+            }
+            Some(rlbench::sources(task, &out)?)
+        }
+    };
+    let mcap_files = match &folders {
+        None => input_files(task, &out)?,
+        Some(_) => Vec::new(),
+    };
+    output::check_out(&out)?;
+    let _lock = output::Lock::take(&out)?;
+    // an RLBench folder that cannot be converted is a bad episode: reported, skipped, exit 1
+    let mut unconverted: Vec<(PathBuf, String)> = Vec::new();
+    let all_files = match &folders {
+        None => mcap_files,
+        Some(f) => {
+            let mut ok = Vec::with_capacity(f.len());
+            for (source, result) in f.iter().zip(rlbench::convert(task, &out, f)?) {
+                match result {
+                    Ok(file) => ok.push(file),
+                    Err(e) => unconverted.push((source.dir.clone(), e)),
+                }
+            }
+            ok
+        }
+    };
     let inputs: Vec<output::Input> = all_files
         .iter()
         .map(|p| output::Input {
@@ -210,8 +246,6 @@ pub fn run(task: &Task, options: &AugmentOptions) -> anyhow::Result<(Summary, Ma
             path: p.clone(),
         })
         .collect();
-    output::check_out(&out)?;
-    let _lock = output::Lock::take(&out)?;
     let (mut manifest, todo) = output::open(task, options, &inputs)?;
     let todo: Vec<(usize, PathBuf)> = match &options.shard {
         Some(s) => todo
@@ -242,6 +276,11 @@ pub fn run(task: &Task, options: &AugmentOptions) -> anyhow::Result<(Summary, Ma
         episodes_skipped: mine - todo.len(),
         ..Summary::default()
     };
+    for (dir, error) in unconverted {
+        eprintln!("error: episode {} skipped: {error}", dir.display());
+        manifest.failed.push((dir, error));
+        summary.episodes_failed += 1;
+    }
     let models = if todo.is_empty() {
         None
     } else {
@@ -283,6 +322,19 @@ pub fn run(task: &Task, options: &AugmentOptions) -> anyhow::Result<(Summary, Ma
     result?;
     manifest.finalise();
     manifest.save(&out)?;
+    if let Some(f) = &folders {
+        let t0 = Instant::now();
+        let failed = rlbench::export(task, &out, f, &manifest)?;
+        for (dir, error) in failed {
+            eprintln!("error: episode {} not written back: {error}", dir.display());
+            manifest.failed.push((dir, error));
+            summary.episodes_failed += 1;
+        }
+        manifest.save(&out)?;
+        summary
+            .stages_s
+            .insert("write_rlbench".into(), t0.elapsed().as_secs_f64());
+    }
     let t0 = Instant::now();
     crate::pipeline::report::write_report(&out, &manifest)?;
     summary

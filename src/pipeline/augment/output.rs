@@ -21,6 +21,8 @@ use crate::task::{atomic, Task, UsageError};
 
 /// The subdirectories ropa writes under `--out`.
 pub const SUBDIRS: [&str; 4] = ["original", "augmented", "provenance", "report"];
+/// The subdirectories of a run on another format's dataset (see [`super::rlbench`]).
+pub const FORMAT_DIRS: [&str; 2] = [super::rlbench::CONVERTED, super::rlbench::EXPORTED];
 /// The lock file of a run.
 pub const LOCK: &str = ".ropa-lock";
 
@@ -226,7 +228,10 @@ fn only_ours(dir: &Path) -> anyhow::Result<bool> {
         .flatten()
         .any(|e| {
             let n = e.file_name().to_string_lossy().into_owned();
-            !(SUBDIRS.contains(&n.as_str()) || n == LOCK || atomic::is_ropa_temporary(&n))
+            !(SUBDIRS.contains(&n.as_str())
+                || FORMAT_DIRS.contains(&n.as_str())
+                || n == LOCK
+                || atomic::is_ropa_temporary(&n))
         }))
 }
 

@@ -1,0 +1,490 @@
+//! `[dataset] format = "rlbench"`: RLBench / PerAct2 episode folders in, episode folders out.
+//!
+//! Before the stages run, each episode folder is converted into ropa's episode model
+//! (`DIR/converted/<name>.mcap`, [`crate::dataset::rlbench::episode_layout`] with the task's own
+//! `[episode]` table: its joint names, topics and cameras), and those files are the run's inputs:
+//! contact, perturbation, rendering, synthesis and the MCAP outputs are exactly those of an MCAP
+//! dataset. After the run every finished episode is written back in the input's layout:
+//!
+//! ```text
+//! DIR/rlbench/<task>/<all_variations|variation<k>>/episodes/episode<N>/       the input folder, byte for byte
+//! DIR/rlbench/<task>/<all_variations|variation<k>>/episodes/episode<N + M>/   its augmented copy (M = the
+//!                                                                              folder's largest N + 1)
+//! ```
+//!
+//! The augmented folder is the input folder byte for byte except, at each replaced state:
+//! `low_dim_obs.pkl`'s joint positions, velocities, forces and executed joint-position action of each
+//! arm (the values of the augmented MCAP's state, in the record's own dtype, written over the same
+//! bytes: [`crate::dataset::rlbench::RecordFile`]), its `gripper_pose` and `gripper_matrix` moved by
+//! the TCP's motion (`world_from_tip' = world_from_tcp(q') · world_from_tcp(q)⁻¹ · world_from_tip`,
+//! so whatever tip frame the simulator reports keeps its offset), and each task camera's RGB and
+//! depth PNG (depth in RLBench's 24-bit code at that step's near/far; invalid depth as the far code).
+//! Masks, the cameras the task does not use (the wrist cameras move, and ropa's episodes hold fixed
+//! cameras), touch forces and `task_low_dim_state` stay as recorded; `ropa_provenance.json` in the
+//! folder lists the replaced steps, the fields written and what was left as recorded.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use serde::Serialize;
+
+use super::output::Manifest;
+use super::records::EpisodeProvenance;
+use crate::dataset::rlbench::{self, ArmField, EpisodeOptions, ImageKind, RecordFile};
+use crate::episode::{DepthEncoding, EpisodeReader, WriteOptions};
+use crate::robot::rig::Side;
+use crate::robot::{Pose, RobotData};
+use crate::task::atomic::{self, Policy, TEMP_MARKER};
+use crate::task::{Task, UsageError};
+
+/// The folder under DIR of the converted episodes (ropa's inputs of the stages).
+pub const CONVERTED: &str = "converted";
+/// The folder under DIR of the episode folders written back.
+pub const EXPORTED: &str = "rlbench";
+/// The provenance file in each augmented episode folder.
+pub const FOLDER_PROVENANCE: &str = "ropa_provenance.json";
+/// Deepest folder nesting copied inside an episode folder.
+const MAX_DEPTH: usize = 4;
+
+/// One input episode folder.
+#[derive(Debug, Clone)]
+pub struct Source {
+    /// The episode folder.
+    pub dir: PathBuf,
+    /// Its converted file's name (`<task>-<variation>-episode<N>.mcap`).
+    pub name: String,
+    /// Its folder under `DIR/rlbench/`.
+    pub folder: PathBuf,
+    /// `N` of `episode<N>`.
+    pub number: u64,
+}
+
+/// The episode folders of the task's dataset, named; none may lie inside `out`.
+pub fn sources(task: &Task, out: &Path) -> anyhow::Result<Vec<Source>> {
+    let out_canon = out.canonicalize().unwrap_or_else(|_| out.to_path_buf());
+    let mut list = Vec::new();
+    let mut names: BTreeMap<String, PathBuf> = BTreeMap::new();
+    for dir in task.episode_dirs()? {
+        let dir = dir.canonicalize().unwrap_or(dir);
+        if dir.starts_with(&out_canon) {
+            return Err(UsageError(format!(
+                "input episode {} lies inside --out {}: refusing to overwrite inputs",
+                dir.display(),
+                out.display()
+            ))
+            .into());
+        }
+        let (stem, folder, number) = match rlbench::layout_of(&dir) {
+            Some((task_name, variation, n)) => (
+                format!("{task_name}-{variation}-episode{n}"),
+                PathBuf::from(task_name).join(variation).join("episodes"),
+                n,
+            ),
+            None => {
+                let file = dir.file_name().map(|n| n.to_string_lossy().into_owned());
+                let Some(n) = file
+                    .as_deref()
+                    .and_then(|f| f.strip_prefix("episode"))
+                    .and_then(|n| n.parse::<u64>().ok())
+                else {
+                    return Err(UsageError(format!(
+                        "episode folder {}: RLBench episode folders are named episode<N>",
+                        dir.display()
+                    ))
+                    .into());
+                };
+                (format!("episode{n}"), PathBuf::from("episodes"), n)
+            }
+        };
+        let name = format!("{stem}.mcap");
+        if let Some(other) = names.insert(name.clone(), dir.clone()) {
+            return Err(UsageError(format!(
+                "episode folders {} and {} would both be {name}",
+                other.display(),
+                dir.display()
+            ))
+            .into());
+        }
+        list.push(Source {
+            dir,
+            name,
+            folder,
+            number,
+        });
+    }
+    Ok(list)
+}
+
+/// Converts every source into `DIR/converted/<name>.mcap` (atomically, replacing an earlier run's:
+/// the conversion is deterministic). Per source, in order: the file, or why the folder cannot be
+/// converted (a bad episode: the run reports and skips it). `Err` only when `DIR/converted` cannot
+/// be made.
+pub fn convert(
+    task: &Task,
+    out: &Path,
+    sources: &[Source],
+) -> anyhow::Result<Vec<Result<PathBuf, String>>> {
+    let dir = out.join(CONVERTED);
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    atomic::remove_stale_temporaries(&dir);
+    Ok(sources
+        .iter()
+        .map(|s| convert_one(task, &dir, s).map_err(|e| crate::task::error_chain(&e)))
+        .collect())
+}
+
+fn convert_one(task: &Task, dir: &Path, s: &Source) -> anyhow::Result<PathBuf> {
+    let options = EpisodeOptions {
+        fps: task.rlbench_fps(),
+        cameras: None,
+        layout: Some(task.file.episode.clone()),
+    };
+    // 32FC1 metres: the decoded depth exactly
+    let write_options = WriteOptions {
+        depth: DepthEncoding::Metres32,
+        ..WriteOptions::default()
+    };
+    let record = rlbench::read_record(&s.dir)?;
+    let (meta, config, chosen) = rlbench::episode_layout(&record, &options)?;
+    let target = dir.join(&s.name);
+    let policy = Policy {
+        overwrite: true,
+        inputs: vec![s.dir.join("low_dim_obs.pkl")],
+    };
+    let mut writer = atomic::create_episode(&target, &config, &meta, &write_options, &policy)?;
+    for t in 0..record.steps.len() {
+        writer.write_step(&rlbench::episode_step(
+            &record,
+            &meta,
+            &chosen,
+            t,
+            options.fps,
+        )?)?;
+    }
+    atomic::finish_episode(writer)?;
+    Ok(target)
+}
+
+/// What `ropa_provenance.json` says of an augmented episode folder.
+#[derive(Debug, Serialize)]
+struct FolderProvenance {
+    /// The input episode folder.
+    source: PathBuf,
+    /// The augmented MCAP and the full per-state provenance, relative to DIR.
+    augmented: String,
+    provenance: String,
+    /// The replaced steps.
+    replaced_steps: Vec<usize>,
+    /// What each replaced step's record and files hold now.
+    written: Vec<String>,
+    /// What stays as recorded at a replaced step.
+    as_recorded: Vec<String>,
+}
+
+/// Writes every finished episode back as episode folders (see the module doc). Returns the
+/// episodes that could not be written back, with why (the others are written).
+pub fn export(
+    task: &Task,
+    out: &Path,
+    sources: &[Source],
+    manifest: &Manifest,
+) -> anyhow::Result<Vec<(PathBuf, String)>> {
+    let root = out.join(EXPORTED);
+    // the largest N of each episodes folder: the augmented copies are numbered after it
+    let mut last: BTreeMap<&Path, u64> = BTreeMap::new();
+    for s in sources {
+        let e = last.entry(s.folder.as_path()).or_insert(0);
+        *e = (*e).max(s.number);
+    }
+    let mut failed = Vec::new();
+    for s in sources {
+        let Some(entry) = manifest
+            .episodes
+            .iter()
+            .find(|e| e.original == format!("original/{}", s.name))
+        else {
+            continue; // failed or not this shard's: nothing to write back
+        };
+        let folder = root.join(&s.folder);
+        std::fs::create_dir_all(&folder)
+            .with_context(|| format!("creating {}", folder.display()))?;
+        remove_stale_folders(&folder);
+        let offset = last.get(s.folder.as_path()).copied().unwrap_or(0) + 1;
+        let target = folder.join(format!("episode{}", s.number + offset));
+        let written = write_folder(
+            &s.dir,
+            &folder.join(format!("episode{}", s.number)),
+            &BTreeMap::new(),
+        )
+        .and_then(|()| augmented_files(task, out, s, entry))
+        .and_then(|files| write_folder(&s.dir, &target, &files))
+        .with_context(|| format!("writing {} back as {}", s.name, target.display()));
+        if let Err(e) = written {
+            failed.push((s.dir.clone(), crate::task::error_chain(&e)));
+        }
+    }
+    Ok(failed)
+}
+
+/// The new bytes of an augmented folder's files, by path relative to the folder.
+fn augmented_files(
+    task: &Task,
+    out: &Path,
+    s: &Source,
+    entry: &super::ManifestEpisode,
+) -> anyhow::Result<BTreeMap<PathBuf, Vec<u8>>> {
+    let provenance = EpisodeProvenance::read(&out.join(&entry.provenance))?;
+    let replaced: BTreeMap<usize, &super::StateRecord> =
+        provenance.replaced().map(|r| (r.step, r)).collect();
+    let record = rlbench::read_record(&s.dir)?;
+    let mut file = RecordFile::open(&s.dir)?;
+    let augmented = out.join(&entry.augmented);
+    let reader = EpisodeReader::open(&augmented, &task.file.episode)
+        .with_context(|| format!("reading {}", augmented.display()))?;
+    let rig = task.rig_for(reader.meta())?;
+    let cams = reader.meta().cameras.clone();
+    let mut files = BTreeMap::new();
+    let mut data = [
+        RobotData::new(&rig.left.model),
+        RobotData::new(&rig.right.model),
+    ];
+    for (t, step) in reader.steps()?.enumerate() {
+        let step = step?;
+        let Some(state) = replaced.get(&t) else {
+            continue;
+        };
+        if t >= record.steps.len() {
+            anyhow::bail!(
+                "{}: step {t} replaced, the record has {} steps",
+                augmented.display(),
+                record.steps.len()
+            );
+        }
+        let new_q = task.joints.state_qs(&step)?;
+        for (i, side) in Side::BOTH.into_iter().enumerate() {
+            let name = side.name();
+            let (arm, rec) = match side {
+                Side::Left => (&step.left, &record.steps[t].left),
+                Side::Right => (&step.right, &record.steps[t].right),
+            };
+            file.set(t, name, ArmField::JointPositions, &arm.positions)?;
+            for (field, values) in [
+                (ArmField::JointVelocities, &arm.velocities),
+                (ArmField::JointForces, &arm.efforts),
+                (ArmField::Action, &arm.action.joint_positions),
+            ] {
+                if file.has(t, name, field) && !values.is_empty() {
+                    file.set(t, name, field, values)?;
+                }
+            }
+            let model = rig.arm(side);
+            let before = model.world_from_tcp(&mut data[i], &state.original_q[i])?;
+            let after = model.world_from_tcp(&mut data[i], &new_q[i])?;
+            let tip = tip_pose(&rec.gripper_pose);
+            let moved = after * before.inverse() * tip;
+            file.set(
+                t,
+                name,
+                ArmField::GripperPose,
+                &pose_values(&moved, &rec.gripper_pose),
+            )?;
+            if file.has(t, name, ArmField::GripperMatrix) {
+                let m = moved.to_homogeneous();
+                let rows: Vec<f64> = (0..16).map(|k| m[(k / 4, k % 4)]).collect();
+                file.set(t, name, ArmField::GripperMatrix, &rows)?;
+            }
+        }
+        for (cam, frame) in cams.iter().zip(&step.cameras) {
+            let c = record
+                .cameras
+                .iter()
+                .position(|n| n == &cam.name)
+                .with_context(|| format!("{}: no camera {}", s.dir.display(), cam.name))?;
+            let clip = &record.steps[t].cameras[c];
+            for (kind, bytes) in [
+                (ImageKind::Rgb, rlbench::rgb_png(&frame.rgb)),
+                (
+                    ImageKind::Depth,
+                    rlbench::depth_png(
+                        frame.depth.width,
+                        frame.depth.height,
+                        &frame.depth.metres,
+                        clip.near,
+                        clip.far,
+                    ),
+                ),
+            ] {
+                let path = rlbench::image_path(&s.dir, &cam.name, kind, t).with_context(|| {
+                    format!("{}: no {kind:?} frame {t} of {}", s.dir.display(), cam.name)
+                })?;
+                let rel = path.strip_prefix(&s.dir).unwrap_or(&path).to_path_buf();
+                files.insert(
+                    rel,
+                    bytes.map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?,
+                );
+            }
+        }
+    }
+    files.insert(PathBuf::from("low_dim_obs.pkl"), file.bytes().to_vec());
+    let names: Vec<String> = cams.iter().map(|c| c.name.clone()).collect();
+    let others: Vec<&String> = record
+        .cameras
+        .iter()
+        .filter(|c| !names.contains(c))
+        .collect();
+    let mut as_recorded = vec![
+        "<cam>_mask/ frames".to_string(),
+        "gripper_open, gripper_joint_positions, gripper_touch_forces, ignore_collisions".into(),
+        "task_low_dim_state, misc camera calibration".into(),
+    ];
+    if !others.is_empty() {
+        as_recorded.push(format!(
+            "the frames of the cameras the task does not use: {}",
+            others
+                .iter()
+                .map(|c| c.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ));
+    }
+    let prov = FolderProvenance {
+        source: s.dir.clone(),
+        augmented: entry.augmented.clone(),
+        provenance: entry.provenance.clone(),
+        replaced_steps: replaced.keys().copied().collect(),
+        written: vec![
+            "left/right joint_positions, joint_velocities, joint_forces: the augmented state (see README, \"velocities and efforts of a replaced state\")".into(),
+            "misc <side>_executed_demo_joint_position_action: the action label".into(),
+            "left/right gripper_pose, gripper_matrix: moved with the TCP".into(),
+            format!("{} rgb and depth frames: synthesised", names.join(", ")),
+        ],
+        as_recorded,
+    };
+    files.insert(
+        PathBuf::from(FOLDER_PROVENANCE),
+        format!("{}\n", serde_json::to_string_pretty(&prov)?).into_bytes(),
+    );
+    Ok(files)
+}
+
+/// RLBench's `gripper_pose` (position, quaternion `[x, y, z, w]`) as a pose.
+fn tip_pose(p: &[f64; 7]) -> Pose {
+    let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+        p[6], p[3], p[4], p[5],
+    ));
+    Pose::from_parts(
+        nalgebra::Translation3::new(p[0], p[1], p[2]),
+        q.to_rotation_matrix(),
+    )
+}
+
+/// A pose as RLBench's `gripper_pose`, the quaternion on the recorded one's side (`q` and `−q` are
+/// the same rotation).
+fn pose_values(p: &Pose, recorded: &[f64; 7]) -> Vec<f64> {
+    let q = nalgebra::UnitQuaternion::from_rotation_matrix(&p.rotation);
+    let mut v = [q.i, q.j, q.k, q.w];
+    if v.iter()
+        .zip(&recorded[3..])
+        .map(|(a, b)| a * b)
+        .sum::<f64>()
+        < 0.0
+    {
+        v = v.map(|x| -x);
+    }
+    let t = p.translation.vector;
+    vec![t.x, t.y, t.z, v[0], v[1], v[2], v[3]]
+}
+
+/// Removes ropa's temporary episode folders an interrupted run left in `folder`.
+fn remove_stale_folders(folder: &Path) {
+    let Ok(entries) = std::fs::read_dir(folder) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if atomic::is_ropa_temporary(&name) && e.file_type().is_ok_and(|t| t.is_dir()) {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
+}
+
+/// Writes `target` as a copy of the folder `src` in which the files `replaced` (relative paths)
+/// hold new bytes and the others are copied byte for byte; built in a temporary folder beside
+/// `target` and renamed into place (an earlier run's `target`, ropa's own output, is replaced).
+fn write_folder(
+    src: &Path,
+    target: &Path,
+    replaced: &BTreeMap<PathBuf, Vec<u8>>,
+) -> anyhow::Result<()> {
+    let parent = target.parent().unwrap_or(Path::new("."));
+    let name = target
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = parent.join(format!(".{name}{TEMP_MARKER}{}", std::process::id()));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).with_context(|| format!("removing {}", tmp.display()))?;
+    }
+    let mut written = 0;
+    copy_tree(src, &tmp, Path::new(""), replaced, 0, &mut written)?;
+    let in_src = replaced.keys().filter(|k| src.join(k).is_file()).count();
+    if written != in_src {
+        anyhow::bail!(
+            "{}: {written} of the {in_src} replaced files were written",
+            src.display()
+        );
+    }
+    for extra in replaced.keys().filter(|k| !src.join(k).exists()) {
+        let path = tmp.join(extra);
+        std::fs::write(&path, &replaced[extra])
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    if target.exists() {
+        std::fs::remove_dir_all(target)
+            .with_context(|| format!("replacing {}", target.display()))?;
+    }
+    std::fs::rename(&tmp, target)
+        .with_context(|| format!("moving {} to {}", tmp.display(), target.display()))?;
+    atomic::sync_dir(parent)?;
+    Ok(())
+}
+
+/// Copies the folder `src/rel` into `dst/rel`, files in `replaced` written with their new bytes
+/// (counted in `written`; new files, absent from `src`, are left to the caller).
+fn copy_tree(
+    src: &Path,
+    dst: &Path,
+    rel: &Path,
+    replaced: &BTreeMap<PathBuf, Vec<u8>>,
+    depth: usize,
+    written: &mut usize,
+) -> anyhow::Result<()> {
+    let from = src.join(rel);
+    if depth > MAX_DEPTH {
+        anyhow::bail!("{}: folders nested deeper than {MAX_DEPTH}", from.display());
+    }
+    let to = dst.join(rel);
+    std::fs::create_dir_all(&to).with_context(|| format!("creating {}", to.display()))?;
+    let mut entries: Vec<_> = std::fs::read_dir(&from)
+        .with_context(|| format!("reading {}", from.display()))?
+        .flatten()
+        .collect();
+    entries.sort_by_key(|e| e.file_name());
+    for e in entries {
+        let r = rel.join(e.file_name());
+        let meta = std::fs::metadata(e.path())
+            .with_context(|| format!("reading {}", e.path().display()))?;
+        if meta.is_dir() {
+            copy_tree(src, dst, &r, replaced, depth + 1, written)?;
+        } else if let Some(bytes) = replaced.get(&r) {
+            let path = dst.join(&r);
+            atomic::write(&path, bytes)?;
+            *written += 1;
+        } else if meta.is_file() {
+            std::fs::copy(e.path(), dst.join(&r))
+                .with_context(|| format!("copying {}", e.path().display()))?;
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,510 @@
+//! `ropa augment` on RLBench / PerAct2 episode folders (`[dataset] format = "rlbench"`), end to end.
+//!
+//! A twin episode (`ropa demo-data`) is written as a PerAct2 episode folder by Python's own tools
+//! (`tests/python/twin_as_peract2.py`: the `mcap_ros2` reader, PerAct2's classes pickled by Python,
+//! Pillow PNGs, `gripper_pose` from Pinocchio's forward kinematics). The same episode is augmented
+//! twice with the same config: from the MCAP file, and from the folder. Checked:
+//! - the two runs augment alike: the same states replaced with the same perturbations and seeds,
+//!   the same joint states and actions, the same images (the folder's depth is RLBench's 24-bit
+//!   code of the twin's millimetres, so depth agrees within the code's step);
+//! - `DIR/rlbench/<task>/all_variations/episodes/episode0` is the input folder byte for byte;
+//!   `episode1` too, except exactly `low_dim_obs.pkl`, the replaced steps' RGB and depth PNGs and
+//!   `ropa_provenance.json`;
+//! - the written record unpickles in Python into PerAct2's classes; it differs from the input only at
+//!   the replaced steps and only in joint positions, velocities, forces, the gripper pose and matrix
+//!   and the executed action, which equal the augmented MCAP's values; its gripper poses agree with
+//!   Pinocchio's forward kinematics of the written joints (every step);
+//! - the replaced PNGs decode to the augmented MCAP's pixels (RGB exactly, depth within half a code
+//!   step; missing returns as the far code).
+//!
+//! Needs the project venv (`ROPA_VENV`, exported by `make test`), unless `ROPA_SKIP_PYTHON_TESTS=1`.
+
+// Test crate: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use serde_json::Value;
+
+use ropa::dataset::rlbench;
+use ropa::episode::read_episode;
+use ropa::pipeline::augment::EpisodeProvenance;
+use ropa::task::Task;
+
+const NAME: &str = "lift_ball-all_variations-episode0";
+
+fn python() -> Option<PathBuf> {
+    match std::env::var_os("ROPA_VENV") {
+        Some(v) if Path::new(&v).join("bin/python").exists() => {
+            Some(Path::new(&v).join("bin/python"))
+        }
+        _ if std::env::var_os("ROPA_SKIP_PYTHON_TESTS").is_some_and(|v| v == "1") => None,
+        _ => panic!("ROPA_VENV is not set or has no bin/python: run `make test`, or set ROPA_SKIP_PYTHON_TESTS=1"),
+    }
+}
+
+fn run(c: &mut Command) -> String {
+    let out = c.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{c:?} failed: {}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+fn ropa() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_ropa"));
+    c.env("ROPA_LOG", "warn").env("OMP_NUM_THREADS", "1");
+    c
+}
+
+fn script(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/python")
+        .join(name)
+}
+
+/// Every file under `dir`, relative.
+fn files(dir: &Path) -> BTreeSet<PathBuf> {
+    fn walk(root: &Path, dir: &Path, acc: &mut BTreeSet<PathBuf>) {
+        for e in std::fs::read_dir(dir).unwrap().flatten() {
+            if e.path().is_dir() {
+                walk(root, &e.path(), acc);
+            } else {
+                acc.insert(e.path().strip_prefix(root).unwrap().to_path_buf());
+            }
+        }
+    }
+    let mut acc = BTreeSet::new();
+    walk(dir, dir, &mut acc);
+    acc
+}
+
+/// `field` of an arm or of `misc` in a `--dump` of a record, at step `t`.
+fn field<'a>(dump: &'a Value, t: usize, path: &[&str]) -> &'a Value {
+    let mut v = &dump["_observations"][t];
+    for p in path {
+        v = &v[*p];
+    }
+    v
+}
+
+fn values(v: &Value) -> Vec<f64> {
+    v["values"]
+        .as_array()
+        .unwrap_or_else(|| panic!("not an array: {v}"))
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
+}
+
+/// The same JSON tree, numbers within `tol` of each other.
+fn close(a: &Value, b: &Value, tol: f64) -> bool {
+    match (a, b) {
+        (Value::Number(x), Value::Number(y)) => {
+            (x.as_f64().unwrap() - y.as_f64().unwrap()).abs() <= tol
+        }
+        (Value::Array(x), Value::Array(y)) => {
+            x.len() == y.len() && x.iter().zip(y).all(|(p, q)| close(p, q, tol))
+        }
+        (Value::Object(x), Value::Object(y)) => {
+            x.len() == y.len()
+                && x.iter()
+                    .all(|(k, v)| y.get(k).is_some_and(|w| close(v, w, tol)))
+        }
+        _ => a == b,
+    }
+}
+
+#[test]
+fn peract2_folders_are_augmented_and_written_back_in_their_own_layout() {
+    let Some(py) = python() else {
+        return;
+    };
+    let dir = std::env::temp_dir().join(format!("ropa-rlbench-augment-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    run(ropa()
+        .args(["demo-data", "--out"])
+        .arg(dir.join("twin"))
+        .args([
+            "--episodes",
+            "1",
+            "--steps",
+            "60",
+            "--size",
+            "48",
+            "--seed",
+            "5",
+        ]));
+    // the MCAP dataset under the name the folder converts to (the perturbation seeds follow the name)
+    std::fs::create_dir_all(dir.join("mcap")).unwrap();
+    std::fs::copy(
+        dir.join("twin/episode_0000.mcap"),
+        dir.join(format!("mcap/{NAME}.mcap")),
+    )
+    .unwrap();
+    let input = dir.join("peract2/lift_ball/all_variations/episodes/episode0");
+    run(Command::new(&py)
+        .arg(script("twin_as_peract2.py"))
+        .arg(dir.join("twin/episode_0000.mcap"))
+        .arg(dir.join("twin/task.toml"))
+        .arg(&input));
+    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models");
+    let twin_task = std::fs::read_to_string(dir.join("twin/task.toml"))
+        .unwrap()
+        .replace("urdf = \"ur5.urdf\"", "urdf = \"twin/ur5.urdf\"");
+    let tail = format!(
+        "\n[augment]\nsynth_batch = 3\nframes_in_flight = 20\n\n[synth]\nrgb_model = \"{m}/demo-rgb\"\ndepth_model = \"{m}/demo-depth\"\nsteps = 3\ndepth_steps = 3\n",
+        m = models.display()
+    );
+    let mcap_task = twin_task.replace("path = \".\"", "path = \"mcap\"") + &tail;
+    // the folder records the Franka hand's finger travel (0.04 m open); the twin's model joint is
+    // the 2F-85 opening
+    let folder_task = twin_task
+        .replace("path = \".\"", "path = \"peract2/lift_ball\"\nformat = \"rlbench\"\nfps = 10")
+        .replace(
+            "gripper_joint = \"robotiq_opening_joint\"",
+            "gripper_joint = \"robotiq_opening_joint\"\ngripper = { recorded_open = 0.04, recorded_closed = 0.0 }",
+        )
+        + &tail;
+    std::fs::write(dir.join("mcap.toml"), &mcap_task).unwrap();
+    std::fs::write(dir.join("folder.toml"), &folder_task).unwrap();
+    for (config, out) in [("mcap.toml", "out-mcap"), ("folder.toml", "out-folder")] {
+        run(ropa().current_dir(&dir).args([
+            "augment",
+            "--config",
+            config,
+            "--no-progress",
+            "--out",
+            out,
+        ]));
+    }
+
+    // the two runs augment alike
+    let prov = |out: &str| {
+        EpisodeProvenance::read(&dir.join(out).join(format!("provenance/{NAME}.json"))).unwrap()
+    };
+    let (pm, pf) = (prov("out-mcap"), prov("out-folder"));
+    let replaced: Vec<usize> = pf.replaced().map(|s| s.step).collect();
+    assert!(replaced.len() >= 5, "{replaced:?}");
+    assert_eq!(replaced, pm.replaced().map(|s| s.step).collect::<Vec<_>>());
+    for (a, b) in pm.states.iter().zip(&pf.states) {
+        assert_eq!(a.contact, b.contact, "step {}", a.step);
+        assert_eq!(a.synthesis_seeds, b.synthesis_seeds, "step {}", a.step);
+        // the gripper goes through the finger-travel units and back: 1 ulp
+        let (x, y) = (
+            serde_json::to_value(&a.perturbation).unwrap(),
+            serde_json::to_value(&b.perturbation).unwrap(),
+        );
+        assert!(close(&x, &y, 1e-12), "step {}: {x} vs {y}", a.step);
+    }
+    let task = Task::load(&dir.join("folder.toml")).unwrap();
+    let config = &task.file.episode;
+    let em = read_episode(&dir.join(format!("out-mcap/augmented/{NAME}.mcap")), config).unwrap();
+    let ef = read_episode(
+        &dir.join(format!("out-folder/augmented/{NAME}.mcap")),
+        config,
+    )
+    .unwrap();
+    assert_eq!(em.steps.len(), ef.steps.len());
+    let code_step = 1e-6_f32; // the folder's far - near is 2^24 - 1 µm
+    for (t, (a, b)) in em.steps.iter().zip(&ef.steps).enumerate() {
+        assert_eq!(a.left.positions, b.left.positions, "step {t}");
+        assert_eq!(a.right.positions, b.right.positions, "step {t}");
+        assert_eq!(
+            a.left.action.joint_positions, b.left.action.joint_positions,
+            "step {t}"
+        );
+        assert_eq!(a.right.efforts, b.right.efforts, "step {t}");
+        assert_eq!(a.cameras[0].rgb, b.cameras[0].rgb, "step {t}: RGB");
+        // a replaced state's depth is written in the input's encoding: 16UC1 millimetres from the
+        // MCAP file, 32FC1 metres in the converted folder
+        let tol = if replaced.contains(&t) {
+            0.5e-3 + code_step
+        } else {
+            code_step
+        };
+        for (x, y) in a.cameras[0]
+            .depth
+            .metres
+            .iter()
+            .zip(&b.cameras[0].depth.metres)
+        {
+            assert!(
+                (x.is_nan() && y.is_nan()) || (x - y).abs() <= tol,
+                "step {t}: depth {x} vs {y}"
+            );
+        }
+    }
+
+    // the folders written back: the original byte for byte, the copy except exactly what changed
+    let episodes = dir.join("out-folder/rlbench/lift_ball/all_variations/episodes");
+    let (copy0, copy1) = (episodes.join("episode0"), episodes.join("episode1"));
+    let inputs = files(&input);
+    assert_eq!(files(&copy0), inputs);
+    for f in &inputs {
+        assert_eq!(
+            std::fs::read(input.join(f)).unwrap(),
+            std::fs::read(copy0.join(f)).unwrap(),
+            "{}",
+            f.display()
+        );
+    }
+    let mut expected_changed: BTreeSet<PathBuf> = BTreeSet::new();
+    expected_changed.insert("low_dim_obs.pkl".into());
+    for &t in &replaced {
+        expected_changed.insert(format!("front_rgb/rgb_{t:04}.png").into());
+        expected_changed.insert(format!("front_depth/depth_{t:04}.png").into());
+    }
+    let mut with_provenance = inputs.clone();
+    with_provenance.insert("ropa_provenance.json".into());
+    assert_eq!(files(&copy1), with_provenance);
+    for f in &inputs {
+        let same = std::fs::read(input.join(f)).unwrap() == std::fs::read(copy1.join(f)).unwrap();
+        assert_eq!(!same, expected_changed.contains(f), "{}", f.display());
+    }
+    let folder_prov: Value =
+        serde_json::from_str(&std::fs::read_to_string(copy1.join("ropa_provenance.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        folder_prov["replaced_steps"],
+        serde_json::to_value(&replaced).unwrap()
+    );
+
+    // the record, unpickled by Python into PerAct2's classes
+    let dump = |d: &Path| -> Value {
+        let text = run(Command::new(&py)
+            .arg(script("make_peract2_episodes.py"))
+            .arg("--dump")
+            .arg(d.join("low_dim_obs.pkl")));
+        serde_json::from_str(&text).unwrap()
+    };
+    let (before, after) = (dump(&input), dump(&copy1));
+    assert_eq!(
+        std::fs::metadata(input.join("low_dim_obs.pkl"))
+            .unwrap()
+            .len(),
+        std::fs::metadata(copy1.join("low_dim_obs.pkl"))
+            .unwrap()
+            .len()
+    );
+    let arm_fields = [
+        "joint_positions",
+        "joint_velocities",
+        "joint_forces",
+        "gripper_pose",
+        "gripper_matrix",
+    ];
+    for t in 0..ef.steps.len() {
+        let mut b = before["_observations"][t].clone();
+        let mut a = after["_observations"][t].clone();
+        if replaced.contains(&t) {
+            let step = &ef.steps[t];
+            for (side, arm) in [("left", &step.left), ("right", &step.right)] {
+                assert_eq!(
+                    values(field(&after, t, &[side, "joint_positions"])),
+                    arm.positions
+                );
+                assert_eq!(
+                    values(field(&after, t, &[side, "joint_velocities"])),
+                    arm.velocities
+                );
+                assert_eq!(
+                    values(field(&after, t, &[side, "joint_forces"])),
+                    arm.efforts
+                );
+                let key = format!("{side}_executed_demo_joint_position_action");
+                assert_eq!(
+                    values(field(&after, t, &["misc", &key])),
+                    arm.action.joint_positions
+                );
+                assert_ne!(
+                    field(&after, t, &[side, "gripper_pose"]),
+                    field(&before, t, &[side, "gripper_pose"]),
+                    "step {t} {side}: the gripper pose moves with the arm"
+                );
+                for f in arm_fields {
+                    a[side][f] = Value::Null;
+                    b[side][f] = Value::Null;
+                }
+                a["misc"][&key] = Value::Null;
+                b["misc"][&key] = Value::Null;
+            }
+        }
+        assert_eq!(a, b, "step {t}: fields that should be as recorded");
+    }
+    let (mut a, mut b) = (after.clone(), before.clone());
+    a["_observations"] = Value::Null;
+    b["_observations"] = Value::Null;
+    assert_eq!(a, b, "the Demo outside its observations");
+    let poses: Value = serde_json::from_str(&run(Command::new(&py)
+        .arg(script("twin_as_peract2.py"))
+        .arg("--check-poses")
+        .arg(&copy1)
+        .arg(dir.join("twin/task.toml"))))
+    .unwrap();
+    assert!(poses["position_m"].as_f64().unwrap() < 1e-9, "{poses}");
+    assert!(poses["matrix"].as_f64().unwrap() < 1e-9, "{poses}");
+    assert!(poses["rotation_rad"].as_f64().unwrap() < 1e-9, "{poses}");
+
+    // the replaced frames are the augmented MCAP's pixels
+    let record = rlbench::read_record(&copy1).unwrap();
+    for &t in &replaced {
+        let frame = &ef.steps[t].cameras[0];
+        let rgb = rlbench::read_rgb(&copy1.join(format!("front_rgb/rgb_{t:04}.png"))).unwrap();
+        assert_eq!(rgb, frame.rgb, "step {t}");
+        let cam = &record.steps[t].cameras[0];
+        let (_, _, depth) = rlbench::read_depth(
+            &copy1.join(format!("front_depth/depth_{t:04}.png")),
+            cam.near,
+            cam.far,
+        )
+        .unwrap();
+        let half = ((cam.far - cam.near) / rlbench::DEPTH_SCALE * 0.5) as f32 + 1e-6;
+        for (x, y) in depth.iter().zip(&frame.depth.metres) {
+            assert!(
+                (x.is_nan() && y.is_nan()) || (x - y).abs() <= half,
+                "step {t}: {x} vs {y}"
+            );
+        }
+    }
+
+    // a resumed run (nothing left to do) writes the same folders again
+    let before_resume: Vec<(PathBuf, Vec<u8>)> = files(&episodes)
+        .into_iter()
+        .map(|f| (f.clone(), std::fs::read(episodes.join(&f)).unwrap()))
+        .collect();
+    run(ropa().current_dir(&dir).args([
+        "augment",
+        "--config",
+        "folder.toml",
+        "--no-progress",
+        "--out",
+        "out-folder",
+        "--resume",
+    ]));
+    for (f, bytes) in &before_resume {
+        assert_eq!(
+            &std::fs::read(episodes.join(f)).unwrap(),
+            bytes,
+            "{}",
+            f.display()
+        );
+    }
+    assert_eq!(files(&episodes).len(), before_resume.len());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn status_of(c: &mut Command) -> (Option<i32>, String) {
+    let out = c.output().unwrap();
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// Bad datasets: each a clear error naming the folder and field, the inputs untouched.
+#[test]
+fn bad_rlbench_datasets_are_refused_by_name() {
+    let Some(py) = python() else {
+        return;
+    };
+    let dir = std::env::temp_dir().join(format!("ropa-rlbench-bad-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    // PerAct2-like episodes: 7 joints per arm, six cameras
+    run(Command::new(&py)
+        .arg(script("make_peract2_episodes.py"))
+        .arg(dir.join("data"))
+        .args(["--episodes", "2", "--steps", "3", "--size", "16"]));
+    run(ropa()
+        .args(["demo-data", "--out"])
+        .arg(dir.join("twin"))
+        .args(["--episodes", "1", "--steps", "60", "--size", "16"]));
+    let twin = std::fs::read_to_string(dir.join("twin/task.toml"))
+        .unwrap()
+        .replace("urdf = \"ur5.urdf\"", "urdf = \"twin/ur5.urdf\"");
+    let config = |name: &str, dataset: &str| {
+        let text = twin.replace("path = \".\"", dataset);
+        std::fs::write(dir.join(name), text).unwrap();
+        name.to_string()
+    };
+    let snapshot = |d: &Path| -> Vec<(PathBuf, Vec<u8>)> {
+        files(d)
+            .into_iter()
+            .map(|f| (f.clone(), std::fs::read(d.join(&f)).unwrap()))
+            .collect()
+    };
+    let before = snapshot(&dir.join("data"));
+    let augment = |config: &str, extra: &[&str]| {
+        status_of(
+            ropa()
+                .current_dir(&dir)
+                .args([
+                    "augment",
+                    "--config",
+                    config,
+                    "--no-progress",
+                    "--out",
+                    "out",
+                ])
+                .args(extra),
+        )
+    };
+
+    // no episode folder under the path
+    std::fs::create_dir_all(dir.join("empty")).unwrap();
+    let c = config("empty.toml", "path = \"empty\"\nformat = \"rlbench\"");
+    let (code, err) = augment(&c, &[]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("empty") && err.contains("episode<N>"), "{err}");
+
+    // the task's joints do not fit the record (6 named, 7 recorded): each episode skipped by name
+    let c = config("joints.toml", "path = \"data/bimanual_lift_tray\"");
+    let (code, err) = augment(&c, &[]);
+    assert_eq!(code, Some(1), "{err}");
+    for n in 0..2 {
+        assert!(err.contains(&format!("episode{n}")), "{err}");
+    }
+    assert!(
+        err.contains("left.joint_positions: 7 values")
+            && err.contains("episode.left_joints names 6"),
+        "{err}"
+    );
+    assert!(!dir.join("out/rlbench/bimanual_lift_tray").exists());
+
+    // shards are not for RLBench datasets yet
+    let (code, err) = augment(&c, &["--shard", "0/2"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("--shard") && err.contains("rlbench"), "{err}");
+
+    // dataset.fps only for RLBench
+    let c = config("fps.toml", "path = \"twin\"\nfps = 20");
+    let (code, err) = augment(&c, &[]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("dataset.fps"), "{err}");
+
+    // the other commands take MCAP episodes: they say how to convert
+    let c = config("detected.toml", "path = \"data/bimanual_lift_tray\"");
+    let (code, err) = status_of(ropa().current_dir(&dir).args([
+        "export-pairs",
+        "--config",
+        &c,
+        "--out",
+        "pairs",
+    ]));
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("ropa convert"), "{err}");
+
+    assert_eq!(
+        snapshot(&dir.join("data")),
+        before,
+        "the input dataset changed"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
