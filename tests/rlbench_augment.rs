@@ -165,7 +165,12 @@ fn peract2_folders_are_augmented_and_written_back_in_their_own_layout() {
     let mcap_task = twin_task.replace("path = \".\"", "path = \"mcap\"") + &tail;
     // the folder records the Franka hand's finger travel (0.04 m open); the twin's model joint is
     // the 2F-85 opening
+    // and the folder's config gives no bases: they are fitted from the recorded gripper poses
     let folder_task = twin_task
+        .lines()
+        .filter(|l| !l.starts_with("world_from_base"))
+        .collect::<Vec<_>>()
+        .join("\n")
         .replace("path = \".\"", "path = \"peract2/lift_ball\"\nformat = \"rlbench\"\nfps = 10")
         .replace(
             "gripper_joint = \"robotiq_opening_joint\"",
@@ -183,6 +188,27 @@ fn peract2_folders_are_augmented_and_written_back_in_their_own_layout() {
             "--out",
             out,
         ]));
+    }
+
+    // the bases fitted from the record are the twin's
+    let converted = dir.join(format!("out-folder/converted/{NAME}.mcap"));
+    let meta = ropa::episode::EpisodeReader::open_joints(
+        &converted,
+        &Task::load(&dir.join("folder.toml")).unwrap().file.episode,
+    )
+    .unwrap()
+    .meta()
+    .clone();
+    for (side, y) in [("left", 0.45), ("right", -0.45)] {
+        let fit = &meta.provenance[&format!("{side}_base_fit")];
+        assert!(fit.contains("within 0.000 mm / 0.000 mrad"), "{fit}");
+        let base = meta
+            .world_from("world", &format!("{side}_base_link"))
+            .unwrap();
+        assert!(
+            (base.translation.vector - nalgebra::Vector3::new(0.0, y, 0.0)).norm() < 1e-9,
+            "{base}"
+        );
     }
 
     // the two runs augment alike
@@ -214,14 +240,34 @@ fn peract2_folders_are_augmented_and_written_back_in_their_own_layout() {
     assert_eq!(em.steps.len(), ef.steps.len());
     let code_step = 1e-6_f32; // the folder's far - near is 2^24 - 1 µm
     for (t, (a, b)) in em.steps.iter().zip(&ef.steps).enumerate() {
-        assert_eq!(a.left.positions, b.left.positions, "step {t}");
-        assert_eq!(a.right.positions, b.right.positions, "step {t}");
-        assert_eq!(
-            a.left.action.joint_positions, b.left.action.joint_positions,
-            "step {t}"
-        );
-        assert_eq!(a.right.efforts, b.right.efforts, "step {t}");
-        assert_eq!(a.cameras[0].rgb, b.cameras[0].rgb, "step {t}: RGB");
+        // the fitted bases are the configured ones within 1e-15 m: so are the IK solutions
+        let near = |x: &[f64], y: &[f64]| {
+            x.len() == y.len() && x.iter().zip(y).all(|(p, q)| (p - q).abs() < 1e-9)
+        };
+        for (x, y) in [
+            (&a.left.positions, &b.left.positions),
+            (&a.right.positions, &b.right.positions),
+            (&a.left.velocities, &b.left.velocities),
+            (&a.right.efforts, &b.right.efforts),
+            (
+                &a.left.action.joint_positions,
+                &b.left.action.joint_positions,
+            ),
+            (
+                &a.right.action.joint_positions,
+                &b.right.action.joint_positions,
+            ),
+        ] {
+            assert!(near(x, y), "step {t}: {x:?} vs {y:?}");
+        }
+        let differing = a.cameras[0]
+            .rgb
+            .as_raw()
+            .iter()
+            .zip(b.cameras[0].rgb.as_raw())
+            .filter(|(p, q)| p != q)
+            .count();
+        assert_eq!(differing, 0, "step {t}: RGB");
         // a replaced state's depth is written in the input's encoding: 16UC1 millimetres from the
         // MCAP file, 32FC1 metres in the converted folder
         let tol = if replaced.contains(&t) {
@@ -445,14 +491,7 @@ fn bad_rlbench_datasets_are_refused_by_name() {
         status_of(
             ropa()
                 .current_dir(&dir)
-                .args([
-                    "augment",
-                    "--config",
-                    config,
-                    "--no-progress",
-                    "--out",
-                    "out",
-                ])
+                .args(["augment", "--config", config, "--no-progress", "--out"])
                 .args(extra),
         )
     };
@@ -460,13 +499,13 @@ fn bad_rlbench_datasets_are_refused_by_name() {
     // no episode folder under the path
     std::fs::create_dir_all(dir.join("empty")).unwrap();
     let c = config("empty.toml", "path = \"empty\"\nformat = \"rlbench\"");
-    let (code, err) = augment(&c, &[]);
+    let (code, err) = augment(&c, &["out"]);
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("empty") && err.contains("episode<N>"), "{err}");
 
     // the task's joints do not fit the record (6 named, 7 recorded): each episode skipped by name
     let c = config("joints.toml", "path = \"data/bimanual_lift_tray\"");
-    let (code, err) = augment(&c, &[]);
+    let (code, err) = augment(&c, &["out"]);
     assert_eq!(code, Some(1), "{err}");
     for n in 0..2 {
         assert!(err.contains(&format!("episode{n}")), "{err}");
@@ -479,13 +518,13 @@ fn bad_rlbench_datasets_are_refused_by_name() {
     assert!(!dir.join("out/rlbench/bimanual_lift_tray").exists());
 
     // shards are not for RLBench datasets yet
-    let (code, err) = augment(&c, &["--shard", "0/2"]);
+    let (code, err) = augment(&c, &["out", "--shard", "0/2"]);
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("--shard") && err.contains("rlbench"), "{err}");
 
     // dataset.fps only for RLBench
     let c = config("fps.toml", "path = \"twin\"\nfps = 20");
-    let (code, err) = augment(&c, &[]);
+    let (code, err) = augment(&c, &["out"]);
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("dataset.fps"), "{err}");
 
@@ -500,6 +539,36 @@ fn bad_rlbench_datasets_are_refused_by_name() {
     ]));
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("ropa convert"), "{err}");
+
+    // gripper poses recorded 5 cm beyond the TCP, and a gripper that turns about one axis: the base
+    // fitted with the tip at the TCP is 5 cm off, and the configured base says so
+    run(Command::new(&py)
+        .arg(script("twin_as_peract2.py"))
+        .arg(dir.join("twin/episode_0000.mcap"))
+        .arg(dir.join("twin/task.toml"))
+        .arg(dir.join("offset/lift/all_variations/episodes/episode0"))
+        .args(["--tip-offset", "0,0,0.05"]));
+    let c = config(
+        "offset.toml",
+        "path = \"offset/lift\"\nformat = \"rlbench\"\nfps = 10",
+    );
+    let text = std::fs::read_to_string(dir.join(&c)).unwrap().replace(
+        "gripper_joint = \"robotiq_opening_joint\"",
+        "gripper_joint = \"robotiq_opening_joint\"\ngripper = { recorded_open = 0.04, recorded_closed = 0.0 }",
+    ) + &format!(
+        "\n[synth]\nrgb_model = \"{}/assets/models/demo-rgb\"\n",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    std::fs::write(dir.join(&c), text).unwrap();
+    let (code, err) = augment(&c, &["out-offset"]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(
+        err.contains("disagrees")
+            && err.contains("50.0 mm")
+            && err.contains("fitted from the recorded gripper poses")
+            && err.contains("tip taken as the model's TCP"),
+        "{err}"
+    );
 
     assert_eq!(
         snapshot(&dir.join("data")),

@@ -202,6 +202,15 @@ pub fn layout_of(dir: &Path) -> Option<(String, String, u64)> {
     Some((name(variation.parent()?)?, v, n))
 }
 
+/// RLBench's `gripper_pose` (position, quaternion `[x, y, z, w]`) as a pose in the world.
+pub fn gripper_pose(p: &[f64; 7]) -> nalgebra::IsometryMatrix3<f64> {
+    let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(p[6], p[3], p[4], p[5]));
+    nalgebra::IsometryMatrix3::from_parts(
+        Translation3::new(p[0], p[1], p[2]),
+        q.to_rotation_matrix(),
+    )
+}
+
 /// A PNG of an RGB image (what replaces a step's `<cam>_rgb/` frame).
 pub fn rgb_png(image: &image::RgbImage) -> Result<Vec<u8>, String> {
     let mut out = std::io::Cursor::new(Vec::new());
@@ -1042,7 +1051,7 @@ pub fn episode_layout(
     }
     provenance.insert(
         "gripper".into(),
-        "franka_finger_m: the travel of panda_finger_joint1 (0.04 m open); command = gripper_open × 0.04 m"
+        "gripper_joint_positions[0] (the Franka hand: one finger's travel, 0.04 m open; [rig.*] gripper = { driver = \"franka_finger_m\" }); command = gripper_open × 0.04 m"
             .into(),
     );
     let meta = EpisodeMeta {

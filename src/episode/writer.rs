@@ -53,6 +53,9 @@ pub struct WriteOptions {
     pub compression_level: u32,
     /// Depth encoding.
     pub depth: DepthEncoding,
+    /// Also write the metadata's static transforms that are not cameras' ([`EpisodeMeta::tf_static`]:
+    /// arm bases, say) into `/tf_static`; by default only each camera's pose is written.
+    pub static_transforms: bool,
 }
 
 impl Default for WriteOptions {
@@ -61,6 +64,7 @@ impl Default for WriteOptions {
             chunk_size: 8 << 20,
             compression_level: 0,
             depth: DepthEncoding::Millimetres16,
+            static_transforms: false,
         }
     }
 }
@@ -446,20 +450,32 @@ impl<W: Write + Seek> EpisodeWriter<W> {
     }
 
     fn write_static(&mut self, t: u64) -> Result<(), EpisodeError> {
+        let world = &self.config.world_frame;
+        // each camera's pose, then the other static transforms of the metadata (arm bases)
+        let cameras = self
+            .meta
+            .cameras
+            .iter()
+            .map(|c| (world, &c.frame_id, &c.world_from_camera));
+        let others = self
+            .meta
+            .tf_static
+            .iter()
+            .filter(|_| self.options.static_transforms)
+            .filter(|(child, _)| !self.meta.cameras.iter().any(|c| &c.frame_id == *child))
+            .map(|(child, (parent, iso))| (parent, child, iso));
         let tf = TfMessage {
-            transforms: self
-                .meta
-                .cameras
-                .iter()
-                .map(|c| {
-                    let p = c.world_from_camera.translation.vector;
-                    let q = c.world_from_camera.rotation.coords; // [x, y, z, w]
+            transforms: cameras
+                .chain(others)
+                .map(|(parent, child, iso)| {
+                    let p = iso.translation.vector;
+                    let q = iso.rotation.coords; // [x, y, z, w]
                     msgs::TransformStampedMsg {
                         header: Header {
                             stamp: Time::from_ns(t),
-                            frame_id: self.config.world_frame.clone(),
+                            frame_id: parent.clone(),
                         },
-                        child_frame_id: c.frame_id.clone(),
+                        child_frame_id: child.clone(),
                         translation: [p.x, p.y, p.z],
                         rotation: [q.x, q.y, q.z, q.w],
                     }

@@ -25,6 +25,7 @@ mod error;
 mod ik;
 mod kinematics;
 mod model;
+pub mod mount;
 pub mod rig;
 
 pub use dynamics::rnea;

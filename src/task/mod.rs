@@ -258,9 +258,13 @@ impl Task {
             match (from_bag, arm.base_configured) {
                 (None, false) => {
                     return Err(UsageError(format!(
-                        "config {}: rig.{s}.world_from_base is not set and {file} has no /tf_static transform {world} -> {} (set rig.{s}.world_from_base, or rig.{s}.base_frame to the base's frame in the bag)",
+                        "config {}: rig.{s}.world_from_base is not set and {file} has no /tf_static transform {world} -> {} (set rig.{s}.world_from_base, or rig.{s}.base_frame to the base's frame in the bag){}",
                         self.path.display(),
-                        arm.base_frame
+                        arm.base_frame,
+                        meta.provenance
+                            .get(&format!("{s}_base_fit"))
+                            .map(|why| format!("; the base from the recorded gripper poses: {why}"))
+                            .unwrap_or_default()
                     )))
                 }
                 (None, true) => {}
@@ -275,13 +279,17 @@ impl Task {
                             Some(BaseFrom::Config) => {}
                             None => {
                                 return Err(UsageError(format!(
-                                    "config {}: rig.{s}.world_from_base {} disagrees with {file}'s /tf_static {world} -> {} {} ({:.1} mm, {:.1} mrad apart): set rig.{s}.base_from = \"config\" or \"bag\"",
+                                    "config {}: rig.{s}.world_from_base {} disagrees with {file}'s /tf_static {world} -> {} {} ({:.1} mm, {:.1} mrad apart): set rig.{s}.base_from = \"config\" or \"bag\"{}",
                                     self.path.display(),
                                     describe_pose(&config),
                                     arm.base_frame,
                                     describe_pose(&bag),
                                     dp * 1e3,
-                                    dr * 1e3
+                                    dr * 1e3,
+                                    meta.provenance
+                                        .get(&format!("{s}_base_fit"))
+                                        .map(|fit| format!(" (the bag's base is fitted from the recorded gripper poses: {fit})"))
+                                        .unwrap_or_default()
                                 )))
                             }
                         }

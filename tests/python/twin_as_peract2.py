@@ -161,6 +161,11 @@ def main():
     p.add_argument("out", nargs="?")
     p.add_argument("--protocol", type=int, default=4)
     p.add_argument("--check-poses", metavar="EPISODE_DIR")
+    p.add_argument(
+        "--tip-offset",
+        default="0,0,0",
+        help="x,y,z (m): record gripper poses at this point of the TCP frame instead of the TCP",
+    )
     a = p.parse_args()
     with open(a.task, "rb") as f:
         task = tomllib.load(f)
@@ -172,6 +177,8 @@ def main():
     if not (a.mcap and a.out):
         p.error("TWIN.mcap and OUT are required unless --check-poses is given")
     steps, tf, goal = read_twin(a.mcap, task)
+    tip_from_tcp = np.eye(4)
+    tip_from_tcp[:3, 3] = [float(x) for x in a.tip_offset.split(",")]
     topics = task["episode"]["topics"]
     cameras = task["episode"]["cameras"]
     os.makedirs(a.out, exist_ok=True)
@@ -188,7 +195,7 @@ def main():
             finger = opening / OPENING_OPEN_M * FINGER_OPEN_M
             command = msgs[topics[f"{side}_action"]]
             cmd = {n: v for n, v in zip(command.name, command.position)}
-            pose = arm.world_from_tcp(named)
+            pose = arm.world_from_tcp(named) @ tip_from_tcp
             arm_data[side] = observation.UnimanualObservationData(
                 joint_velocities=np.array([state.velocity[i] for i in rows]),
                 joint_positions=np.array([state.position[i] for i in rows]),

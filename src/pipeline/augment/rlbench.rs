@@ -32,9 +32,10 @@ use serde::Serialize;
 use super::output::Manifest;
 use super::records::EpisodeProvenance;
 use crate::dataset::rlbench::{self, ArmField, EpisodeOptions, ImageKind, RecordFile};
-use crate::episode::{DepthEncoding, EpisodeReader, WriteOptions};
+use crate::episode::{DepthEncoding, EpisodeMeta, EpisodeReader, WriteOptions};
+use crate::robot::mount::{fit_mount, TipFrom};
 use crate::robot::rig::Side;
-use crate::robot::{Pose, RobotData};
+use crate::robot::{frame_pose, Pose, RobotData};
 use crate::task::atomic::{self, Policy, TEMP_MARKER};
 use crate::task::{Task, UsageError};
 
@@ -143,10 +144,12 @@ fn convert_one(task: &Task, dir: &Path, s: &Source) -> anyhow::Result<PathBuf> {
     // 32FC1 metres: the decoded depth exactly
     let write_options = WriteOptions {
         depth: DepthEncoding::Metres32,
+        static_transforms: true,
         ..WriteOptions::default()
     };
     let record = rlbench::read_record(&s.dir)?;
-    let (meta, config, chosen) = rlbench::episode_layout(&record, &options)?;
+    let (mut meta, config, chosen) = rlbench::episode_layout(&record, &options)?;
+    fit_bases(task, &record, &mut meta);
     let target = dir.join(&s.name);
     let policy = Policy {
         overwrite: true,
@@ -164,6 +167,88 @@ fn convert_one(task: &Task, dir: &Path, s: &Source) -> anyhow::Result<PathBuf> {
     }
     atomic::finish_episode(writer)?;
     Ok(target)
+}
+
+/// The arms' bases fitted from the record's gripper poses ([`crate::robot::mount::fit_mount`]):
+/// each fitted base becomes a `/tf_static` transform `world → <rig.*.base_frame>` of the converted
+/// episode (so [`Task::rig_for`] takes it as a bag's base, checked against a configured one), and
+/// the fit, or why there is none, goes into its provenance (`<side>_base_fit`).
+fn fit_bases(task: &Task, record: &rlbench::Record, meta: &mut EpisodeMeta) {
+    let world = task.file.episode.world_frame.clone();
+    for side in Side::BOTH {
+        let arm = task.rig.arm(side);
+        let mut data = RobotData::new(&arm.model);
+        let mut tcp = Vec::with_capacity(record.steps.len());
+        let mut tip = Vec::with_capacity(record.steps.len());
+        let mut problem = None;
+        for (t, step) in record.steps.iter().enumerate() {
+            let rec = match side {
+                Side::Left => &step.left,
+                Side::Right => &step.right,
+            };
+            let finger = rec
+                .gripper_joint_positions
+                .as_ref()
+                .and_then(|g| g.first().copied())
+                .unwrap_or(rec.gripper_open * rlbench::FINGER_OPEN_M);
+            let pose = task
+                .joints
+                .to_q(side, &rec.joint_positions, finger, "joint_positions")
+                .map_err(|e| e.to_string())
+                .and_then(|q| {
+                    frame_pose(&arm.model, &mut data, &q, arm.tcp).map_err(|e| e.to_string())
+                });
+            match pose {
+                Ok(p) => {
+                    tcp.push(p);
+                    tip.push(rlbench::gripper_pose(&rec.gripper_pose));
+                }
+                Err(e) => {
+                    problem = Some(format!("step {t}: {e}"));
+                    break;
+                }
+            }
+        }
+        let s = side.name();
+        let text = match problem.map_or_else(|| fit_mount(&tcp, &tip), Err) {
+            Ok(fit) => {
+                if fit.tip == TipFrom::Assumed && !arm.base_configured {
+                    eprintln!(
+                        "note: {}: the {s} arm's base comes from the recorded gripper poses with their tip taken as the model's TCP (the gripper turns about fewer than two axes, so an offset tip would shift the base by that offset); set rig.{s}.world_from_base to check it",
+                        record.dir.display()
+                    );
+                }
+                let w = fit.world_from_base;
+                let iso = nalgebra::Isometry3::from_parts(
+                    w.translation,
+                    nalgebra::UnitQuaternion::from_rotation_matrix(&w.rotation),
+                );
+                meta.tf_static
+                    .insert(arm.base_frame.clone(), (world.clone(), iso));
+                let t = fit.tcp_from_tip.translation.vector;
+                format!(
+                    "{} -> {} from {} recorded gripper poses: within {:.3} mm / {:.3} mrad at every step; tip {}",
+                    world,
+                    arm.base_frame,
+                    tcp.len(),
+                    fit.max_position_m * 1e3,
+                    fit.max_rotation_rad * 1e3,
+                    match fit.tip {
+                        TipFrom::Fitted => format!(
+                            "fitted: [{:.4}, {:.4}, {:.4}] m, {:.4} rad from the model's TCP",
+                            t.x,
+                            t.y,
+                            t.z,
+                            crate::robot::log3_angle(&fit.tcp_from_tip.rotation)
+                        ),
+                        TipFrom::Assumed => "taken as the model's TCP (the gripper turns about fewer than two axes, so a tip offset would look like a base shifted by it: check the base, or set rig.*.world_from_base)".to_string(),
+                    }
+                )
+            }
+            Err(why) => format!("none: {why}"),
+        };
+        meta.provenance.insert(format!("{s}_base_fit"), text);
+    }
 }
 
 /// What `ropa_provenance.json` says of an augmented episode folder.
@@ -281,7 +366,7 @@ fn augmented_files(
             let model = rig.arm(side);
             let before = model.world_from_tcp(&mut data[i], &state.original_q[i])?;
             let after = model.world_from_tcp(&mut data[i], &new_q[i])?;
-            let tip = tip_pose(&rec.gripper_pose);
+            let tip = rlbench::gripper_pose(&rec.gripper_pose);
             let moved = after * before.inverse() * tip;
             file.set(
                 t,
@@ -366,17 +451,6 @@ fn augmented_files(
         format!("{}\n", serde_json::to_string_pretty(&prov)?).into_bytes(),
     );
     Ok(files)
-}
-
-/// RLBench's `gripper_pose` (position, quaternion `[x, y, z, w]`) as a pose.
-fn tip_pose(p: &[f64; 7]) -> Pose {
-    let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-        p[6], p[3], p[4], p[5],
-    ));
-    Pose::from_parts(
-        nalgebra::Translation3::new(p[0], p[1], p[2]),
-        q.to_rotation_matrix(),
-    )
 }
 
 /// A pose as RLBench's `gripper_pose`, the quaternion on the recorded one's side (`q` and `−q` are
