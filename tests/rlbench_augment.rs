@@ -153,7 +153,8 @@ fn peract2_folders_are_augmented_and_written_back_in_their_own_layout() {
         .arg(script("twin_as_peract2.py"))
         .arg(dir.join("twin/episode_0000.mcap"))
         .arg(dir.join("twin/task.toml"))
-        .arg(&input));
+        .arg(&input)
+        .arg("--wrist-camera"));
     let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models");
     let twin_task = std::fs::read_to_string(dir.join("twin/task.toml"))
         .unwrap()
@@ -208,6 +209,35 @@ fn peract2_folders_are_augmented_and_written_back_in_their_own_layout() {
         assert!(
             (base.translation.vector - nalgebra::Vector3::new(0.0, y, 0.0)).norm() < 1e-9,
             "{base}"
+        );
+    }
+
+    // the wrist camera agrees with forward kinematics of the recorded joints on its arm's TCP
+    let mount = &meta.provenance["camera_wrist_left_mount"];
+    assert!(
+        mount.contains("on the left arm's TCP at [0.0000, 0.0500, -0.0800] m, 0.3000 rad")
+            && mount.contains("within 0.000 mm / 0.000 mrad over 60 steps"),
+        "{mount}"
+    );
+
+    // training pairs straight from the folders (converted once, then kept)
+    for expected in [
+        "1 view(s) written (60 frames), 0 up to date",
+        "0 view(s) written (0 frames), 1 up to date",
+    ] {
+        let said = run(ropa().current_dir(&dir).args([
+            "export-pairs",
+            "--config",
+            "folder.toml",
+            "--out",
+            "pairs",
+        ]));
+        assert!(said.contains(expected), "{said}");
+    }
+    for f in ["rgb.npy", "skeleton.npy", "depth.npy", "goal.txt"] {
+        assert!(
+            dir.join(format!("pairs/{NAME}__front")).join(f).is_file(),
+            "{f}"
         );
     }
 
@@ -527,18 +557,6 @@ fn bad_rlbench_datasets_are_refused_by_name() {
     let (code, err) = augment(&c, &["out"]);
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("dataset.fps"), "{err}");
-
-    // the other commands take MCAP episodes: they say how to convert
-    let c = config("detected.toml", "path = \"data/bimanual_lift_tray\"");
-    let (code, err) = status_of(ropa().current_dir(&dir).args([
-        "export-pairs",
-        "--config",
-        &c,
-        "--out",
-        "pairs",
-    ]));
-    assert_eq!(code, Some(2), "{err}");
-    assert!(err.contains("ropa convert"), "{err}");
 
     // gripper poses recorded 5 cm beyond the TCP, and a gripper that turns about one axis: the base
     // fitted with the tip at the TCP is 5 cm off, and the configured base says so

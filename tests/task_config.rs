@@ -74,12 +74,18 @@ fn bad_fields_are_named() {
 
 #[test]
 fn every_bundled_task_config_loads() {
-    // the demo, the four-camera tiled example, its training data and the real-rig example
-    for name in ["demo", "demo-4cam", "train-data-4cam", "real-rig"] {
+    // the demo, the four-camera tiled example, its training data, the real-rig example, PerAct2
+    for name in [
+        "demo",
+        "demo-4cam",
+        "train-data-4cam",
+        "real-rig",
+        "peract2",
+    ] {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("configs/{name}.toml"));
         let task = Task::load(&path).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
         assert_eq!(task.file.perturb.every_k, 8, "{name}");
-        if name.contains("4cam") {
+        if name.contains("4cam") || name == "peract2" {
             assert!(task.file.skeleton.tiled, "{name}");
             assert_eq!(task.file.episode.cameras.len(), 4, "{name}");
         }

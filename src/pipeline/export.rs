@@ -9,6 +9,9 @@
 //!                           source.json    the episode path, size and modification time
 //! ```
 //!
+//! An RLBench / PerAct2 dataset (`[dataset] format = "rlbench"`) is converted first, as `ropa augment`
+//! converts it, into `OUT/converted/<task>-<variation>-episode<N>.mcap`.
+//!
 //! A view is a camera, or the 2×2 tiling of four cameras when `[skeleton] tiled = true`. Each view's
 //! directory is written under a temporary name and renamed when complete; an up-to-date one (same
 //! `source.json`) is kept, so an interrupted export continues where it stopped.
@@ -21,7 +24,7 @@ use super::npy::{Dtype, NpyWriter};
 use super::views::{skeleton_options, Views};
 use crate::episode::EpisodeReader;
 use crate::render::RenderContext;
-use crate::task::Task;
+use crate::task::{DatasetFormat, Task};
 
 /// What an export did.
 #[derive(Debug, Clone, Default, serde::Serialize)]
@@ -58,11 +61,32 @@ pub fn export_pairs(task: &Task, out: &Path) -> anyhow::Result<ExportReport> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let mut report = ExportReport::default();
     let mut ctx: Option<RenderContext> = None;
-    for file in task.episode_files()? {
+    for file in episode_files(task, out)? {
         export_episode(task, &file, out, &mut ctx, &mut report)
             .with_context(|| format!("exporting training pairs from {}", file.display()))?;
     }
     Ok(report)
+}
+
+/// The task's MCAP episodes; an RLBench dataset's folders converted into `OUT/converted/` first
+/// (kept while newer than their folders).
+fn episode_files(task: &Task, out: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    use super::augment::rlbench;
+    match task.format {
+        DatasetFormat::Mcap => task.episode_files(),
+        DatasetFormat::Rlbench => {
+            let sources = rlbench::sources(task, out)?;
+            let dir = out.join(rlbench::CONVERTED);
+            let mut files = Vec::with_capacity(sources.len());
+            for (s, r) in sources
+                .iter()
+                .zip(rlbench::convert_into(task, &dir, &sources, true)?)
+            {
+                files.push(r.map_err(|e| anyhow::anyhow!("converting {}: {e}", s.dir.display()))?);
+            }
+            Ok(files)
+        }
+    }
 }
 
 fn export_episode(

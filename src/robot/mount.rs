@@ -82,6 +82,28 @@ fn residuals(w: &Pose, x: &Pose, tcp: &[Pose], tip: &[Pose]) -> (f64, f64) {
     (dp, dr)
 }
 
+/// A frame rigidly mounted on a link (a wrist camera): from the link's poses and the frame's recorded
+/// poses at the same steps, the mount `link_from_frame` (the chordal mean of `link_i⁻¹ · frame_i`) and
+/// the largest disagreement of `link_i · mount` with `frame_i`, metres and radians.
+pub fn fit_rigid_mount(link: &[Pose], recorded: &[Pose]) -> Option<(Pose, f64, f64)> {
+    if link.len() != recorded.len() {
+        return None;
+    }
+    let m = mean(link.iter().zip(recorded).map(|(l, r)| l.inverse() * r))?;
+    let (dp, dr) = residuals(&Pose::identity(), &m, link, recorded);
+    Some((m, dp, dr))
+}
+
+/// The rigid transform of a 4 × 4 homogeneous matrix, its rotation block projected onto SO(3)
+/// (recorders store rotations in single precision).
+pub fn rigid(m: &nalgebra::Matrix4<f64>) -> Pose {
+    let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
+    Pose::from_parts(
+        Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
+        project(&r),
+    )
+}
+
 /// Fits the mounting (see the module doc). `Err` says why no mounting explains the poses.
 pub fn fit_mount(tcp: &[Pose], tip: &[Pose]) -> Result<MountFit, String> {
     if tcp.len() != tip.len() || tcp.is_empty() {
@@ -232,6 +254,25 @@ mod tests {
             .vector
             .norm();
         assert!((shift - 0.05).abs() < 1e-9, "{shift}");
+    }
+
+    #[test]
+    fn a_rigid_mount_is_recovered_and_a_loose_one_measured() {
+        let link = tcp_poses(20, 0.4);
+        let m = pose([0.0, 0.05, -0.08], [0.3, 0.0, 0.0]);
+        let cam: Vec<Pose> = link.iter().map(|l| l * m).collect();
+        let (fit, dp, dr) = fit_rigid_mount(&link, &cam).unwrap();
+        let e = fit.inverse() * m;
+        assert!(e.translation.vector.norm() < 1e-12 && log3_angle(&e.rotation) < 1e-12);
+        assert!(dp < 1e-12 && dr < 1e-12);
+        // one step 3 mm off: the disagreement says so
+        let mut moved = cam.clone();
+        moved[7].translation.vector.x += 0.003;
+        let (_, dp, _) = fit_rigid_mount(&link, &moved).unwrap();
+        assert!((dp - 0.003 * 19.0 / 20.0).abs() < 1e-9, "{dp}");
+        let h = m.to_homogeneous();
+        let back = rigid(&h);
+        assert!((back.to_homogeneous() - h).abs().max() < 1e-15);
     }
 
     #[test]

@@ -338,13 +338,13 @@ impl Task {
         })
     }
 
-    /// The episode files of an MCAP dataset, sorted by name (an `rlbench` dataset is refused: only
-    /// `ropa augment` takes one; `ropa convert` makes MCAP episodes of it for the other commands).
+    /// The episode files of an MCAP dataset, sorted by name (an `rlbench` dataset is refused: the
+    /// jobs that take one convert it themselves; `ropa convert` makes MCAP episodes of it).
     pub fn episode_files(&self) -> anyhow::Result<Vec<PathBuf>> {
         let path = self.dataset_path()?;
         if self.format == DatasetFormat::Rlbench {
             return Err(UsageError(format!(
-                "config {}: dataset {} is RLBench episode folders: `ropa augment` takes them; for this command convert them first (`ropa convert --in EPISODE_DIR --out FILE.mcap`)",
+                "config {}: dataset {} is RLBench episode folders: `ropa augment`, `export-pairs` and `train-controlnet` take them; for this command convert them first (`ropa convert --in EPISODE_DIR --out FILE.mcap`)",
                 self.path.display(),
                 path.display()
             ))

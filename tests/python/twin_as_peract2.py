@@ -162,6 +162,11 @@ def main():
     p.add_argument("--protocol", type=int, default=4)
     p.add_argument("--check-poses", metavar="EPISODE_DIR")
     p.add_argument(
+        "--wrist-camera",
+        action="store_true",
+        help="also record a wrist_left camera mounted on the left TCP (blank frames)",
+    )
+    p.add_argument(
         "--tip-offset",
         default="0,0,0",
         help="x,y,z (m): record gripper poses at this point of the TCP frame instead of the TCP",
@@ -191,6 +196,8 @@ def main():
             index = {n: i for i, n in enumerate(state.name)}
             rows = [index[n] for n in arm.joints]
             named = {n: state.position[i] for n, i in index.items()}
+            if side == "left":
+                named_left = named
             opening = named[arm.gripper]
             finger = opening / OPENING_OPEN_M * FINGER_OPEN_M
             command = msgs[topics[f"{side}_action"]]
@@ -241,6 +248,18 @@ def main():
             Image.fromarray(np.zeros((image.height, image.width), np.uint8)).save(
                 os.path.join(a.out, f"{name}_mask", f"mask_{t:04d}.png")
             )
+        if a.wrist_camera:
+            c, s_ = np.cos(0.3), np.sin(0.3)
+            mount = np.array([[1, 0, 0, 0.0], [0, c, -s_, 0.05], [0, s_, c, -0.08], [0, 0, 0, 1]])
+            misc["wrist_left_camera_extrinsics"] = arms["left"].world_from_tcp(named_left) @ mount
+            misc["wrist_left_camera_intrinsics"] = k
+            misc["wrist_left_camera_near"] = NEAR_M
+            misc["wrist_left_camera_far"] = NEAR_M + RANGE_M
+            blank = np.zeros((image.height, image.width, 3), np.uint8)
+            for kind in ("rgb", "depth", "mask"):
+                os.makedirs(os.path.join(a.out, f"wrist_left_{kind}"), exist_ok=True)
+                frame = blank[..., 0] if kind == "mask" else blank
+                Image.fromarray(frame).save(os.path.join(a.out, f"wrist_left_{kind}", f"{kind}_{t:04d}.png"))
         observations.append(
             observation.BimanualObservation(
                 perception_data={},

@@ -33,7 +33,7 @@ use super::output::Manifest;
 use super::records::EpisodeProvenance;
 use crate::dataset::rlbench::{self, ArmField, EpisodeOptions, ImageKind, RecordFile};
 use crate::episode::{DepthEncoding, EpisodeMeta, EpisodeReader, WriteOptions};
-use crate::robot::mount::{fit_mount, TipFrom};
+use crate::robot::mount::{fit_mount, fit_rigid_mount, rigid, TipFrom};
 use crate::robot::rig::Side;
 use crate::robot::{frame_pose, Pose, RobotData};
 use crate::task::atomic::{self, Policy, TEMP_MARKER};
@@ -126,13 +126,53 @@ pub fn convert(
     out: &Path,
     sources: &[Source],
 ) -> anyhow::Result<Vec<Result<PathBuf, String>>> {
-    let dir = out.join(CONVERTED);
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    atomic::remove_stale_temporaries(&dir);
+    convert_into(task, &out.join(CONVERTED), sources, false)
+}
+
+/// [`convert`] into the folder `dir`; with `reuse`, a converted file newer than every file of its
+/// episode folder is kept.
+pub fn convert_into(
+    task: &Task,
+    dir: &Path,
+    sources: &[Source],
+    reuse: bool,
+) -> anyhow::Result<Vec<Result<PathBuf, String>>> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    atomic::remove_stale_temporaries(dir);
     Ok(sources
         .iter()
-        .map(|s| convert_one(task, &dir, s).map_err(|e| crate::task::error_chain(&e)))
+        .map(|s| {
+            let target = dir.join(&s.name);
+            if reuse && newer_than_folder(&target, &s.dir) {
+                return Ok(target);
+            }
+            convert_one(task, dir, s).map_err(|e| crate::task::error_chain(&e))
+        })
         .collect())
+}
+
+/// Is `file` newer than every file in `folder` (and below it)?
+fn newer_than_folder(file: &Path, folder: &Path) -> bool {
+    fn newest(dir: &Path, depth: usize) -> Option<std::time::SystemTime> {
+        let mut best = std::fs::metadata(dir).ok()?.modified().ok()?;
+        for e in std::fs::read_dir(dir).ok()?.flatten() {
+            let meta = std::fs::metadata(e.path()).ok()?;
+            let t = if meta.is_dir() {
+                if depth >= MAX_DEPTH {
+                    return None;
+                }
+                newest(&e.path(), depth + 1)?
+            } else {
+                meta.modified().ok()?
+            };
+            best = best.max(t);
+        }
+        Some(best)
+    }
+    let Some(made) = std::fs::metadata(file).ok().and_then(|m| m.modified().ok()) else {
+        return false;
+    };
+    newest(folder, 0).is_some_and(|t| made > t)
 }
 
 fn convert_one(task: &Task, dir: &Path, s: &Source) -> anyhow::Result<PathBuf> {
@@ -175,7 +215,9 @@ fn convert_one(task: &Task, dir: &Path, s: &Source) -> anyhow::Result<PathBuf> {
 /// the fit, or why there is none, goes into its provenance (`<side>_base_fit`).
 fn fit_bases(task: &Task, record: &rlbench::Record, meta: &mut EpisodeMeta) {
     let world = task.file.episode.world_frame.clone();
-    for side in Side::BOTH {
+    // each arm's TCP in the world at every step, where its base is known (fitted or configured)
+    let mut world_tcp: [Option<Vec<Pose>>; 2] = [None, None];
+    for (i, side) in Side::BOTH.into_iter().enumerate() {
         let arm = task.rig.arm(side);
         let mut data = RobotData::new(&arm.model);
         let mut tcp = Vec::with_capacity(record.steps.len());
@@ -210,7 +252,15 @@ fn fit_bases(task: &Task, record: &rlbench::Record, meta: &mut EpisodeMeta) {
             }
         }
         let s = side.name();
-        let text = match problem.map_or_else(|| fit_mount(&tcp, &tip), Err) {
+        let fitted = problem.map_or_else(|| fit_mount(&tcp, &tip), Err);
+        let base = match &fitted {
+            Ok(fit) => Some(fit.world_from_base),
+            Err(_) => arm.base_configured.then_some(arm.world_from_base),
+        };
+        if tcp.len() == record.steps.len() {
+            world_tcp[i] = base.map(|w| tcp.iter().map(|f| w * f).collect());
+        }
+        let text = match fitted {
             Ok(fit) => {
                 if fit.tip == TipFrom::Assumed && !arm.base_configured {
                     eprintln!(
@@ -248,6 +298,70 @@ fn fit_bases(task: &Task, record: &rlbench::Record, meta: &mut EpisodeMeta) {
             Err(why) => format!("none: {why}"),
         };
         meta.provenance.insert(format!("{s}_base_fit"), text);
+    }
+    check_wrist_cameras(record, &world_tcp, meta);
+}
+
+/// Each moving camera (a wrist camera) against forward kinematics: its recorded pose at every step
+/// should be its arm's TCP pose times one fixed mount. The arm is the one its name ends with
+/// (`_left`, `_right`), else the one that explains it best. The mount and the worst disagreement go
+/// into the provenance (`camera_<name>_mount`).
+fn check_wrist_cameras(
+    record: &rlbench::Record,
+    world_tcp: &[Option<Vec<Pose>>; 2],
+    meta: &mut EpisodeMeta,
+) {
+    for (c, name) in record.cameras.iter().enumerate() {
+        let first = record.steps[0].cameras[c].extrinsics;
+        if record
+            .steps
+            .iter()
+            .all(|s| (s.cameras[c].extrinsics - first).abs().max() <= 1e-9)
+        {
+            continue;
+        }
+        let recorded: Vec<Pose> = record
+            .steps
+            .iter()
+            .map(|s| rigid(&s.cameras[c].extrinsics))
+            .collect();
+        let sides: Vec<(usize, Side)> = Side::BOTH
+            .into_iter()
+            .enumerate()
+            .filter(|(_, side)| {
+                let suffix = format!("_{}", side.name());
+                !(name.ends_with("_left") || name.ends_with("_right")) || name.ends_with(&suffix)
+            })
+            .collect();
+        let best = sides
+            .iter()
+            .filter_map(|&(i, side)| {
+                let link = world_tcp[i].as_ref()?;
+                fit_rigid_mount(link, &recorded).map(|fit| (side, fit))
+            })
+            .min_by(|a, b| a.1 .1.total_cmp(&b.1 .1));
+        let text = match best {
+            Some((side, (mount, dp, dr))) => {
+                // no "-0.0000" for a coordinate that rounds to zero
+                let t = mount
+                    .translation
+                    .vector
+                    .map(|x| if x.abs() < 5e-5 { 0.0 } else { x });
+                format!(
+                    "on the {} arm's TCP at [{:.4}, {:.4}, {:.4}] m, {:.4} rad: the recorded poses agree with forward kinematics of the recorded joints within {:.3} mm / {:.3} mrad over {} steps",
+                    side.name(),
+                    t.x,
+                    t.y,
+                    t.z,
+                    crate::robot::log3_angle(&mount.rotation),
+                    dp * 1e3,
+                    dr * 1e3,
+                    recorded.len()
+                )
+            }
+            None => "moves, not checked: its arm's base is not known".into(),
+        };
+        meta.provenance.insert(format!("camera_{name}_mount"), text);
     }
 }
 
