@@ -218,6 +218,58 @@ fn gripper_hold_is_the_still_stretch_of_a_closed_command() {
     );
 }
 
+/// Where a hold starts. A soft landing (a minimum-jerk closing profile that ends at the object's
+/// width over 2.3 s at 10 Hz, as the twin's fingers move: still slow for the last 0.2 s before they
+/// touch) holds from the step the fingers reach the object; an impact (the fingers arrive at full
+/// speed, then squeeze the pads 0.6 mm and a few µm more, as MuJoCo's position servos do) holds from
+/// the impact step.
+#[test]
+fn gripper_hold_starts_when_the_fingers_touch() {
+    let time: Vec<f64> = (0..60).map(|i| i as f64 * 0.1).collect();
+    let (open, width) = (1.0, 0.55);
+    let (start, touch) = (5, 28);
+    let soft: Vec<f64> = (0..60)
+        .map(|k| {
+            if k <= start {
+                open
+            } else if k < touch {
+                let s = (k - start) as f64 / (touch - start) as f64;
+                open + (width - open) * (10.0 * s.powi(3) - 15.0 * s.powi(4) + 6.0 * s.powi(5))
+            } else if k < 50 {
+                width
+            } else {
+                // opening, as fast as the closing's peak
+                (width + 0.04 * (k - 49) as f64).min(open)
+            }
+        })
+        .collect();
+    let mut cmd = vec![1.0; 60];
+    cmd[start..48].iter_mut().for_each(|c| *c = 0.0);
+    let config = ContactConfig::default();
+    let hold = ropa::contact::gripper_hold(&time, &soft, &cmd, &config);
+    let first = hold.iter().position(|h| *h).unwrap();
+    assert_eq!(first, touch, "soft landing: {hold:?}");
+    // impact at step 20, then the pads squeeze the object a little
+    let mut hit = vec![open; 60];
+    for (k, p) in hit.iter_mut().enumerate() {
+        *p = match k {
+            0..=17 => open,
+            18 => 0.85,
+            19 => 0.7,
+            20 => width,
+            21 => width - 6e-3,
+            22 => width - 6.1e-3,
+            23..=49 => width - 6.15e-3,
+            50 => 0.7,
+            51 => 0.85,
+            _ => open,
+        };
+    }
+    let hold = ropa::contact::gripper_hold(&time, &hit, &cmd, &config);
+    let first = hold.iter().position(|h| *h).unwrap();
+    assert_eq!(first, 20, "impact: {hold:?}");
+}
+
 /// The new fields are bounded and named.
 #[test]
 fn gripper_and_floor_fields_are_checked() {

@@ -42,6 +42,17 @@ use serde::{Deserialize, Serialize};
 
 use crate::robot::{rnea, RobotData, RobotModel};
 
+/// The smallest change of the gripper's opening told apart from rest, as a fraction of its widest
+/// opening, where the opening has no noise of its own (simulators write it exactly): 8.5 µm on a
+/// 2F-85, below the 1/255 of its stroke that its own position register resolves.
+const ARRIVAL_RESOLUTION: f64 = 1e-4;
+
+/// Fingers that reach a still stretch slower than this fraction of their fastest closing landed softly
+/// on the object (they were slowing down onto it); faster, they hit it. Measured: the twin's fingers
+/// land at about 20 % of their peak speed at 10 Hz and 480 steps, MuJoCo's position servos at
+/// 80–100 % (the pads stop on the bar within one step).
+const SOFT_LANDING: f64 = 0.5;
+
 /// Errors of contact detection; each names the arm, step or field at fault.
 #[derive(Debug, thiserror::Error)]
 pub enum ContactError {
@@ -134,6 +145,9 @@ pub struct ContactConfig {
     /// Fit a reflected-inertia term (`I_a q̈`, motor inertia through the gear that no URDF holds) with
     /// the friction model.
     pub armature: bool,
+    /// Read a joint at rest as held by static friction: the residual within ±(its fitted Coulomb
+    /// level) is not contact.
+    pub static_friction: bool,
     /// Lower bound of the standard deviation, N·m (a noiseless signal would otherwise flag everything).
     pub sigma_floor: f64,
     /// Lower bound of each joint's standard deviation as a fraction of its URDF effort limit (0.1 %:
@@ -166,7 +180,8 @@ impl Default for ContactConfig {
             coulomb_velocities: vec![0.01, 0.1],
             refit_passes: 2,
             friction_ridge: 0.01,
-            armature: false,
+            armature: true,
+            static_friction: true,
             sigma_floor: 1e-3,
             sigma_floor_of_limit: 1e-3,
             gripper_evidence: GripperEvidence::Or,
@@ -477,12 +492,18 @@ pub fn detect_arm(
             config.sigma_floor.max(relative)
         })
         .collect();
+    let restart: Vec<bool> = (0..steps)
+        .map(|t| {
+            mode == GripperEvidence::Or && t > 0 && hold.as_ref().is_some_and(|h| h[t - 1] && !h[t])
+        })
+        .collect();
     let model_in = ModelInputs {
         raw: &raw,
         velocity: &velocity,
         acceleration: &acceleration,
         counts,
         floor: &floor,
+        restart: &restart,
     };
     // pass 1: models fitted on the calibration steps, or on every step outside the gripper's holds
     // when there are enough; later passes: refitted on every step the previous pass found
@@ -567,6 +588,10 @@ pub fn gripper_hold(
         .iter()
         .copied()
         .fold(f64::NEG_INFINITY, f64::max);
+    // fastest closing (a gripper may open faster than it closes)
+    let closing = (1..n)
+        .map(|t| (position[t - 1] - position[t]) / (time_s[t] - time_s[t - 1]))
+        .fold(0.0, f64::max);
     let margin = config.gripper_stall_fraction;
     let still_below = config.gripper_still_fraction * peak;
     let candidate: Vec<bool> = (0..n)
@@ -584,9 +609,40 @@ pub fn gripper_hold(
         if !(first..=last).any(|t| command[t] < config.gripper_closed_below) {
             continue;
         }
+        // a soft landing (the fingers slow down onto the object, as a position profile that ends
+        // at its width does) creeps the last fraction of a millimetre while already slow: the hold
+        // starts when they come to rest; an impact (they arrive at speed) is the touch itself
+        let landing = if first > 0 { speed[first - 1] } else { 0.0 };
+        let first = if landing < SOFT_LANDING * closing {
+            first + arrival(&position[first..=last], widest)
+        } else {
+            first
+        };
         hold[first..=last].iter_mut().for_each(|h| *h = true);
     }
     hold
+}
+
+/// Where fingers that stand still (slower than the still threshold) have come to rest on the object:
+/// the first step of a still stretch `p` within the stretch's noise of its resting opening (the
+/// median), skipping the leading steps on which they still creep towards it. A gripper that slows
+/// down onto the object (a position profile that ends at the object's width) is still slow before
+/// the pads touch; one that hits the object at speed rests from the first still step. The noise is
+/// 3 robust σ (1.4826 · MAD) of the stretch around its median, at least `ARRIVAL_RESOLUTION` of the
+/// widest opening (noise-free openings).
+fn arrival(p: &[f64], widest: f64) -> usize {
+    let mut sorted = p.to_vec();
+    sorted.sort_by(|a, b| a.total_cmp(b));
+    let rest = sorted[sorted.len() / 2];
+    let mad = median_abs(&p.iter().map(|x| x - rest).collect::<Vec<_>>());
+    let tolerance = (3.0 * 1.4826 * mad).max(ARRIVAL_RESOLUTION * widest.abs());
+    let mut first = 0;
+    // creeping: still wider than the resting opening and closing (a rebound off the object, wider
+    // after the impact, is contact already)
+    while first + 1 < p.len() && p[first] - rest > tolerance && p[first + 1] < p[first] {
+        first += 1;
+    }
+    first
 }
 
 /// Weighted ridge least squares (ridge per unit of total weight; none on the last, constant column).
@@ -648,6 +704,24 @@ struct ModelInputs<'a> {
     counts: Counts,
     /// Lower bound of each monitored joint's σ, N·m.
     floor: &'a [f64],
+    /// Steps at which a gripper's hold has just ended: the contact it held ends with it, and the AR
+    /// models restart from the residuals that follow, as at the episode's start.
+    restart: &'a [bool],
+}
+
+/// The regressors of one joint's torque model at velocity `v` and acceleration `a`: what the URDF's
+/// RNEA leaves out, `r ≈ b_v q̇ + Σ b_c,i tanh(q̇/ε_i) [+ I_a q̈] + b_0`: viscous damping, Coulomb
+/// friction smoothed at each `coulomb_velocities` ε_i, with `armature` the reflected rotor inertia
+/// `I_a = J_rotor N²` of the drive (no URDF holds it; on a harmonic drive with N ≈ 100 it is of the
+/// order of the link inertia itself), and an offset. Columns in that order.
+fn joint_basis(config: &ContactConfig, v: f64, a: f64) -> Vec<f64> {
+    let mut b = vec![v];
+    b.extend(config.coulomb_velocities.iter().map(|e| (v / e).tanh()));
+    if config.armature {
+        b.push(a);
+    }
+    b.push(1.0);
+    b
 }
 
 /// Fit friction and AR models on the steps marked `free`, then run the online detector.
@@ -662,16 +736,7 @@ fn run_pass(
     let nj = raw.first().map_or(0, |r| r.len());
     let p = config.ar_order;
     let free_steps: Vec<usize> = (0..steps).filter(|&t| free[t]).collect();
-    // friction (and reflected inertia): r ≈ b_v q̇ + Σ b_c,i tanh(q̇/ε_i) [+ I_a q̈] + b_0
-    let basis = |v: f64, a: f64| -> Vec<f64> {
-        let mut b = vec![v];
-        b.extend(config.coulomb_velocities.iter().map(|e| (v / e).tanh()));
-        if config.armature {
-            b.push(a);
-        }
-        b.push(1.0);
-        b
-    };
+    let basis = |v: f64, a: f64| joint_basis(config, v, a);
     let nb = config.coulomb_velocities.len() + 2 + usize::from(config.armature);
     let mut residual = vec![vec![0.0; nj]; steps];
     let designs: Vec<DMatrix<f64>> = (0..nj)
@@ -736,9 +801,22 @@ fn run_pass(
             coefs = fit_all(&w);
         }
     }
+    // static friction: at rest a joint's friction is anywhere within ±(its Coulomb level), whatever
+    // torque the controller was last applying when it stuck, so a jump of the residual within that
+    // band is not evidence of contact. Band Σ|b_c,i| (1 − |tanh(q̇/ε_i)|): the full Coulomb level
+    // at rest, none in motion.
+    let mut band = vec![vec![0.0; nj]; steps];
     for t in 0..steps {
         for k in 0..nj {
             residual[t][k] = residual_of(&coefs, t, k);
+            if config.static_friction {
+                band[t][k] = config
+                    .coulomb_velocities
+                    .iter()
+                    .enumerate()
+                    .map(|(i, e)| coefs[k][1 + i].abs() * (1.0 - (velocity[t][k] / e).tanh().abs()))
+                    .sum();
+            }
         }
     }
     // AR(p) per joint on rows whose step and its p predecessors are free: r_t = c + Σ a_i r_{t-i}
@@ -793,7 +871,25 @@ fn run_pass(
     // last contact-free one): the forecast error's σ is the innovation σ times √Σψ²
     let mut psi: Vec<Vec<f64>> = vec![vec![1.0]; nj];
     let mut psi_sq = vec![1.0_f64; nj];
+    let mut warm = 0usize;
     for t in p..steps {
+        if input.restart[t] {
+            in_contact = false;
+            above = 0;
+            below = 0;
+            warm = p;
+        }
+        if warm > 0 {
+            // re-seed the AR history with the residuals after the hold, untested
+            warm -= 1;
+            for k in 0..nj {
+                history[k].rotate_right(1);
+                history[k][0] = residual[t][k];
+                psi[k].truncate(1);
+                psi_sq[k] = 1.0;
+            }
+            continue;
+        }
         let mut worst = 0.0_f64;
         for k in 0..nj {
             let (coef, mean) = &ar[k];
@@ -804,7 +900,7 @@ fn run_pass(
             predictions[k] = pred;
             let s = window_sigma(&windows[k], sigma[k], input.floor[k]).max(sigma[k])
                 * psi_sq[k].sqrt();
-            let z = ((residual[t][k] - pred) / s).abs();
+            let z = ((residual[t][k] - pred).abs() - band[t][k]).max(0.0) / s;
             worst = worst.max(z);
         }
         statistic[t] = worst;
@@ -936,4 +1032,61 @@ fn check_rows(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    // Test module: a failed unwrap is a failed test.
+    #![allow(clippy::unwrap_used)]
+
+    use super::*;
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+
+    /// Known answer: a joint torque made of reflected inertia 0.7 kg·m², viscous damping 3 N·m·s/rad,
+    /// Coulomb friction 2 N·m (smoothed at 0.01 rad/s, the model's first ε) and an offset of 0.1
+    /// N·m, plus 0.05 N·m of noise, over a multi-sine motion (up to 1.8 rad/s) at 20 Hz: the least-squares fit of the
+    /// torque model recovers the armature within 5 %, damping and Coulomb level within 10 %.
+    #[test]
+    fn torque_model_recovers_armature_damping_and_coulomb() {
+        let config = ContactConfig::default();
+        assert!(
+            config.armature,
+            "reflected inertia is part of the default model"
+        );
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let noise = Normal::new(0.0, 0.05).unwrap();
+        let steps = 400;
+        let (mut rows, mut y) = (Vec::new(), Vec::new());
+        for t in 0..steps {
+            let time = t as f64 / 20.0;
+            let v = 1.2 * (0.7 * time).sin() + 0.6 * (1.9 * time + 0.4).sin();
+            let a = 1.2 * 0.7 * (0.7 * time).cos() + 0.6 * 1.9 * (1.9 * time + 0.4).cos();
+            rows.push(joint_basis(&config, v, a));
+            y.push(0.7 * a + 3.0 * v + 2.0 * (v / 0.01).tanh() + 0.1 + noise.sample(&mut rng));
+        }
+        let nb = rows[0].len();
+        let design = DMatrix::from_fn(steps, nb, |t, c| rows[t][c]);
+        let coef = weighted_fit(
+            &design,
+            &DVector::from_vec(y),
+            &vec![1.0; steps],
+            config.friction_ridge,
+        );
+        let armature = coef[nb - 2];
+        let (viscous, coulomb, offset) = (coef[0], coef[1] + coef[2], coef[nb - 1]);
+        // the armature column is separable (acceleration); viscous and Coulomb share the smoothed
+        // term tanh(q̇/0.1), which the ridge keeps small: they trade a few percent
+        for (what, got, want, tolerance) in [
+            ("armature", armature, 0.7, 0.05),
+            ("viscous", viscous, 3.0, 0.1),
+            ("coulomb", coulomb, 2.0, 0.1),
+        ] {
+            assert!(
+                (got - want).abs() < tolerance * want,
+                "{what}: {got} vs {want}"
+            );
+        }
+        assert!((offset - 0.1).abs() < 0.05, "offset {offset}");
+    }
 }
