@@ -4,10 +4,13 @@
 //! For each step the residual is `μ_ext = μ_measured − μ̂_model`, where the model is
 //! 1. rigid-body inverse dynamics, RNEA(q, q̇, q̈), from the URDF's inertias, with q̇ and q̈ taken from the
 //!    data (velocities) or from a local quadratic (Savitzky–Golay) fit of the positions, which also
-//!    smooths them;
-//! 2. a friction model per joint, viscous + Coulomb (`b_v q̇ + Σ b_c,i tanh(q̇ / ε_i) + b_0`), fitted by
-//!    least squares on the calibration steps (the first steps of the episode, assumed contact-free),
-//!    then refitted on every step the first pass found contact-free;
+//!    smooths them, over ±`derivative_half_width_s` (at least one step);
+//! 2. what the URDF cannot hold, per joint: viscous damping, Coulomb friction and the drive's
+//!    reflected rotor inertia (`b_v q̇ + Σ b_c,i tanh(q̇ / ε_i) + I_a q̈ + b_0`, `armature`, on by
+//!    default: behind a harmonic drive it is of the order of the link's own inertia), fitted by
+//!    least squares on the steps outside the gripper's holds (or the calibration steps, the first
+//!    of the episode, assumed contact-free), then refitted on every step the first pass found
+//!    contact-free;
 //! 3. an autoregressive model AR(p) of what is left, per joint, fitted by least squares on the same
 //!    steps; it predicts the next contact-free residual from the previous ones.
 //!
@@ -26,11 +29,22 @@
 //! h-step forecast (h steps since the last contact-free one), which grows to the residual's own σ: a
 //! residual that drifts with the configuration is not read as a contact that never ends.
 //!
+//! Static friction (`static_friction`, on by default): a joint at rest is held by friction anywhere
+//! within ±(its fitted Coulomb level), at whatever torque the controller applied when it stuck, so its
+//! residual jumps by up to that much when it stops, and stays there. The innovation's part within the
+//! band `Σ |b_c,i| (1 − |tanh(q̇/ε_i)|)` (the full level at rest, none in motion) is not evidence.
+//!
 //! The gripper adds evidence (on by default, `gripper_evidence = "or"`): it holds something while its
 //! fingers stand still short of open and of closed, in a stretch during which it was commanded closed.
-//! A grasp is seen the moment the pads stop on the object, before any load reaches the arm's joints;
-//! the torque models are then fitted on the steps outside the holds, so a long grasp is never taken for
-//! the contact-free baseline.
+//! A grasp is seen the moment the pads stop on the object, before any load reaches the arm's joints:
+//! fingers that hit the object at speed hold from their first still step; fingers that land softly
+//! (slower than half their fastest closing, as a position profile that ends at the object's width
+//! does) still creep the last fraction of a millimetre, and hold from where they come to rest. The
+//! torque models are fitted on the steps outside the holds, so a long grasp is never taken for the
+//! contact-free baseline, and with `"or"` the end of a hold ends the contact it held: the AR models
+//! restart from the residuals that follow (after the load is gone the residual settles at a new
+//! level, set by the configuration and static friction, that the last contact-free one does not
+//! predict).
 //!
 //! Units: torques N·m (N for prismatic joints), time s. Must not depend on: render, synth.
 
@@ -131,8 +145,11 @@ pub struct ContactConfig {
     pub release_s: f64,
     /// Sliding window (seconds) of contact-free innovations for the standard deviation.
     pub window_s: f64,
-    /// Half-width (steps) of the quadratic fit used for q̇ and q̈ from positions.
-    pub derivative_half_width: usize,
+    /// Half-width (seconds, at least one step) of the local quadratic fit that gives q̈ (and q̇ from
+    /// positions). Short: a wider window flattens the acceleration of a fast move and leaves its
+    /// inertial torque in the residual (±0.2 s at 10 Hz left 5–12 N·m on the fast returns of the
+    /// twin's 60-step episodes, read as contact; ±0.1 s, one step, did not).
+    pub derivative_half_width_s: f64,
     /// Use the recorded joint velocities for q̇ when present (q̈ is always differentiated).
     pub use_recorded_velocity: bool,
     /// Smoothing velocities ε of the Coulomb terms `tanh(q̇/ε)`, rad/s (one term each).
@@ -175,7 +192,7 @@ impl Default for ContactConfig {
             onset_s: 0.3,
             release_s: 0.2,
             window_s: 3.0,
-            derivative_half_width: 2,
+            derivative_half_width_s: 0.04,
             use_recorded_velocity: true,
             coulomb_velocities: vec![0.01, 0.1],
             refit_passes: 2,
@@ -239,11 +256,13 @@ impl ContactConfig {
                 "must be 0 to 10",
             );
         }
-        if self.derivative_half_width == 0 || self.derivative_half_width > 100 {
+        if !(self.derivative_half_width_s.is_finite()
+            && (0.0..=10.0).contains(&self.derivative_half_width_s))
+        {
             return bad(
-                "derivative_half_width",
-                self.derivative_half_width.to_string(),
-                "must be 1..=100 steps",
+                "derivative_half_width_s",
+                self.derivative_half_width_s.to_string(),
+                "must be within 0..=10 s",
             );
         }
         if self.coulomb_velocities.len() > 8
@@ -424,11 +443,11 @@ pub fn detect_arm(
     let mut qdd = vec![vec![0.0; nq]; steps];
     for j in 0..nq {
         let series: Vec<f64> = signals.position.iter().map(|r| r[j]).collect();
-        let (d1, d2) = derivatives(signals.time_s, &series, config.derivative_half_width);
+        let (d1, d2) = derivatives(signals.time_s, &series, counts.derivative);
         let (d1, d2) = match (signals.velocity, config.use_recorded_velocity) {
             (Some(v), true) => {
                 let vs: Vec<f64> = v.iter().map(|r| r[j]).collect();
-                let (a, _) = derivatives(signals.time_s, &vs, config.derivative_half_width);
+                let (a, _) = derivatives(signals.time_s, &vs, counts.derivative);
                 (vs, a)
             }
             _ => (d1, d2),
@@ -678,6 +697,8 @@ struct Counts {
     onset: usize,
     release: usize,
     window: usize,
+    /// Half-width of the derivative window, steps.
+    derivative: usize,
 }
 
 impl Counts {
@@ -691,6 +712,7 @@ impl Counts {
             onset: n(config.onset_s),
             release: n(config.release_s),
             window: n(config.window_s).max(5),
+            derivative: n(config.derivative_half_width_s),
         }
     }
 }
