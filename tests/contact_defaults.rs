@@ -8,15 +8,16 @@
 //!   gravity-compensation controller, efforts = the motor commands) at 20 Hz and 50 Hz, contact truth
 //!   from the simulator's contact list.
 //!
-//! Acceptance (issue "lab bags" §4): per-arm F1 ≥ 0.95 and every detected onset within 0.15 s of the
-//! true one. With the gripper's hold evidence (the default) and the torque model fitted outside the
-//! holds, the defaults meet it on the twin at 60 to 240 steps (but one arm of one 60-step seed, F1
-//! 0.935) and on MuJoCo at 20 Hz with 0.2 N·m of effort noise. Not yet: the onset at 480 steps (the
-//! twin's fingers creep the last 0.1 mm onto the object, so the hold starts 0.2 s early), MuJoCo at
-//! 50 Hz (F1 0.93–0.98), and MuJoCo's noise-free efforts, where the plant's model error is the only
-//! scale and free motion near the grasps is flagged (F1 0.69–0.90). `make test` guards what holds;
-//! the rest and the full sweep (lengths 60, 90, 120, 240, 480 × seeds 0–9; MuJoCo at 20 and 50 Hz,
-//! with and without effort noise) are `--ignored` tests that print the table (`make contact-sweep`).
+//! Acceptance (issue "lab bags" §4): per-arm F1 ≥ 0.95, every detected onset within 0.15 s of the
+//! true one and no true segment missed. The defaults meet it everywhere in the sweep (lengths 60, 90,
+//! 120, 240, 480 × seeds 0–9 of the twin, the one that `demo-data` cannot make aside; MuJoCo at 20
+//! and 50 Hz, with and without 0.2 N·m of effort noise, seeds 0 and 1 × 4 episodes): the gripper's
+//! hold evidence, from the step the fingers come to rest on the object, ending the contact it held;
+//! the torque model fitted outside the holds with the drives' reflected inertia; static friction
+//! read as such at rest; accelerations from a ±0.04 s window (one step at 10 and 20 Hz). `make test`
+//! runs the twin at its short, default and long lengths, MuJoCo at 20 Hz with noise, and the cases
+//! that were hardest (a fast 60-step seed, 480 steps, MuJoCo at 50 Hz and noise-free); the full
+//! sweep is an `--ignored` test that prints the table (`make contact-sweep`).
 
 // Test crate: a failed unwrap is a failed test.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
@@ -229,11 +230,10 @@ fn default_settings_detect_contact_on_the_twin_and_on_mujoco() {
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
 
-/// The cases the defaults do not meet yet (see the module doc): one arm of the 60-step twin of seed 1
-/// (F1 0.935), the onset at 480 steps (the twin's fingers creep onto the object: the hold starts
-/// 0.2 s before they touch it), MuJoCo at 50 Hz (F1 0.93–0.98), and noise-free efforts.
+/// The cases that were hardest for the defaults: the 60-step twin of seed 1 (fast returns after the
+/// release), 480 steps (the twin's fingers creep the last 0.07 mm onto the object), MuJoCo at 50 Hz,
+/// and MuJoCo's noise-free efforts (the plant's model error, stiction included, is the only scale).
 #[test]
-#[ignore = "not met yet by the defaults: run with make contact-sweep"]
 fn default_settings_meet_the_acceptance_everywhere() {
     let mut failures = Vec::new();
     for (steps, seed) in [(60, 1), (480, 2)] {

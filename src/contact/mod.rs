@@ -63,8 +63,8 @@ const ARRIVAL_RESOLUTION: f64 = 1e-4;
 
 /// Fingers that reach a still stretch slower than this fraction of their fastest closing landed softly
 /// on the object (they were slowing down onto it); faster, they hit it. Measured: the twin's fingers
-/// land at about 20 % of their peak speed at 10 Hz and 480 steps, MuJoCo's position servos at
-/// 80–100 % (the pads stop on the bar within one step).
+/// land at 14 % of their fastest closing at 10 Hz and 480 steps (then creep the last 0.07 mm in 0.2 s),
+/// MuJoCo's position servos at 80 % (the pads stop on the bar within one 20 Hz step).
 const SOFT_LANDING: f64 = 0.5;
 
 /// Errors of contact detection; each names the arm, step or field at fault.
