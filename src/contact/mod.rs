@@ -4,10 +4,13 @@
 //! For each step the residual is `μ_ext = μ_measured − μ̂_model`, where the model is
 //! 1. rigid-body inverse dynamics, RNEA(q, q̇, q̈), from the URDF's inertias, with q̇ and q̈ taken from the
 //!    data (velocities) or from a local quadratic (Savitzky–Golay) fit of the positions, which also
-//!    smooths them;
-//! 2. a friction model per joint, viscous + Coulomb (`b_v q̇ + Σ b_c,i tanh(q̇ / ε_i) + b_0`), fitted by
-//!    least squares on the calibration steps (the first steps of the episode, assumed contact-free),
-//!    then refitted on every step the first pass found contact-free;
+//!    smooths them, over ±`derivative_half_width_s` (at least one step);
+//! 2. what the URDF cannot hold, per joint: viscous damping, Coulomb friction and the drive's
+//!    reflected rotor inertia (`b_v q̇ + Σ b_c,i tanh(q̇ / ε_i) + I_a q̈ + b_0`, `armature`, on by
+//!    default: behind a harmonic drive it is of the order of the link's own inertia), fitted by
+//!    least squares on the steps outside the gripper's holds (or the calibration steps, the first
+//!    of the episode, assumed contact-free), then refitted on every step the first pass found
+//!    contact-free;
 //! 3. an autoregressive model AR(p) of what is left, per joint, fitted by least squares on the same
 //!    steps; it predicts the next contact-free residual from the previous ones.
 //!
@@ -26,11 +29,22 @@
 //! h-step forecast (h steps since the last contact-free one), which grows to the residual's own σ: a
 //! residual that drifts with the configuration is not read as a contact that never ends.
 //!
+//! Static friction (`static_friction`, on by default): a joint at rest is held by friction anywhere
+//! within ±(its fitted Coulomb level), at whatever torque the controller applied when it stuck, so its
+//! residual jumps by up to that much when it stops, and stays there. The innovation's part within the
+//! band `Σ |b_c,i| (1 − |tanh(q̇/ε_i)|)` (the full level at rest, none in motion) is not evidence.
+//!
 //! The gripper adds evidence (on by default, `gripper_evidence = "or"`): it holds something while its
 //! fingers stand still short of open and of closed, in a stretch during which it was commanded closed.
-//! A grasp is seen the moment the pads stop on the object, before any load reaches the arm's joints;
-//! the torque models are then fitted on the steps outside the holds, so a long grasp is never taken for
-//! the contact-free baseline.
+//! A grasp is seen the moment the pads stop on the object, before any load reaches the arm's joints:
+//! fingers that hit the object at speed hold from their first still step; fingers that land softly
+//! (slower than half their fastest closing, as a position profile that ends at the object's width
+//! does) still creep the last fraction of a millimetre, and hold from where they come to rest. The
+//! torque models are fitted on the steps outside the holds, so a long grasp is never taken for the
+//! contact-free baseline, and with `"or"` the end of a hold ends the contact it held: the AR models
+//! restart from the residuals that follow (after the load is gone the residual settles at a new
+//! level, set by the configuration and static friction, that the last contact-free one does not
+//! predict).
 //!
 //! Units: torques N·m (N for prismatic joints), time s. Must not depend on: render, synth.
 
@@ -41,6 +55,17 @@ use nalgebra::{DMatrix, DVector, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::robot::{rnea, RobotData, RobotModel};
+
+/// The smallest change of the gripper's opening told apart from rest, as a fraction of its widest
+/// opening, where the opening has no noise of its own (simulators write it exactly): 8.5 µm on a
+/// 2F-85, below the 1/255 of its stroke that its own position register resolves.
+const ARRIVAL_RESOLUTION: f64 = 1e-4;
+
+/// Fingers that reach a still stretch slower than this fraction of their fastest closing landed softly
+/// on the object (they were slowing down onto it); faster, they hit it. Measured: the twin's fingers
+/// land at 14 % of their fastest closing at 10 Hz and 480 steps (then creep the last 0.07 mm in 0.2 s),
+/// MuJoCo's position servos at 80 % (the pads stop on the bar within one 20 Hz step).
+const SOFT_LANDING: f64 = 0.5;
 
 /// Errors of contact detection; each names the arm, step or field at fault.
 #[derive(Debug, thiserror::Error)]
@@ -120,8 +145,11 @@ pub struct ContactConfig {
     pub release_s: f64,
     /// Sliding window (seconds) of contact-free innovations for the standard deviation.
     pub window_s: f64,
-    /// Half-width (steps) of the quadratic fit used for q̇ and q̈ from positions.
-    pub derivative_half_width: usize,
+    /// Half-width (seconds, at least one step) of the local quadratic fit that gives q̈ (and q̇ from
+    /// positions). Short: a wider window flattens the acceleration of a fast move and leaves its
+    /// inertial torque in the residual (±0.2 s at 10 Hz left 5–12 N·m on the fast returns of the
+    /// twin's 60-step episodes, read as contact; ±0.1 s, one step, did not).
+    pub derivative_half_width_s: f64,
     /// Use the recorded joint velocities for q̇ when present (q̈ is always differentiated).
     pub use_recorded_velocity: bool,
     /// Smoothing velocities ε of the Coulomb terms `tanh(q̇/ε)`, rad/s (one term each).
@@ -134,6 +162,9 @@ pub struct ContactConfig {
     /// Fit a reflected-inertia term (`I_a q̈`, motor inertia through the gear that no URDF holds) with
     /// the friction model.
     pub armature: bool,
+    /// Read a joint at rest as held by static friction: the residual within ±(its fitted Coulomb
+    /// level) is not contact.
+    pub static_friction: bool,
     /// Lower bound of the standard deviation, N·m (a noiseless signal would otherwise flag everything).
     pub sigma_floor: f64,
     /// Lower bound of each joint's standard deviation as a fraction of its URDF effort limit (0.1 %:
@@ -161,12 +192,13 @@ impl Default for ContactConfig {
             onset_s: 0.3,
             release_s: 0.2,
             window_s: 3.0,
-            derivative_half_width: 2,
+            derivative_half_width_s: 0.04,
             use_recorded_velocity: true,
             coulomb_velocities: vec![0.01, 0.1],
             refit_passes: 2,
             friction_ridge: 0.01,
-            armature: false,
+            armature: true,
+            static_friction: true,
             sigma_floor: 1e-3,
             sigma_floor_of_limit: 1e-3,
             gripper_evidence: GripperEvidence::Or,
@@ -224,11 +256,13 @@ impl ContactConfig {
                 "must be 0 to 10",
             );
         }
-        if self.derivative_half_width == 0 || self.derivative_half_width > 100 {
+        if !(self.derivative_half_width_s.is_finite()
+            && (0.0..=10.0).contains(&self.derivative_half_width_s))
+        {
             return bad(
-                "derivative_half_width",
-                self.derivative_half_width.to_string(),
-                "must be 1..=100 steps",
+                "derivative_half_width_s",
+                self.derivative_half_width_s.to_string(),
+                "must be within 0..=10 s",
             );
         }
         if self.coulomb_velocities.len() > 8
@@ -409,11 +443,11 @@ pub fn detect_arm(
     let mut qdd = vec![vec![0.0; nq]; steps];
     for j in 0..nq {
         let series: Vec<f64> = signals.position.iter().map(|r| r[j]).collect();
-        let (d1, d2) = derivatives(signals.time_s, &series, config.derivative_half_width);
+        let (d1, d2) = derivatives(signals.time_s, &series, counts.derivative);
         let (d1, d2) = match (signals.velocity, config.use_recorded_velocity) {
             (Some(v), true) => {
                 let vs: Vec<f64> = v.iter().map(|r| r[j]).collect();
-                let (a, _) = derivatives(signals.time_s, &vs, config.derivative_half_width);
+                let (a, _) = derivatives(signals.time_s, &vs, counts.derivative);
                 (vs, a)
             }
             _ => (d1, d2),
@@ -477,12 +511,18 @@ pub fn detect_arm(
             config.sigma_floor.max(relative)
         })
         .collect();
+    let restart: Vec<bool> = (0..steps)
+        .map(|t| {
+            mode == GripperEvidence::Or && t > 0 && hold.as_ref().is_some_and(|h| h[t - 1] && !h[t])
+        })
+        .collect();
     let model_in = ModelInputs {
         raw: &raw,
         velocity: &velocity,
         acceleration: &acceleration,
         counts,
         floor: &floor,
+        restart: &restart,
     };
     // pass 1: models fitted on the calibration steps, or on every step outside the gripper's holds
     // when there are enough; later passes: refitted on every step the previous pass found
@@ -567,6 +607,10 @@ pub fn gripper_hold(
         .iter()
         .copied()
         .fold(f64::NEG_INFINITY, f64::max);
+    // fastest closing (a gripper may open faster than it closes)
+    let closing = (1..n)
+        .map(|t| (position[t - 1] - position[t]) / (time_s[t] - time_s[t - 1]))
+        .fold(0.0, f64::max);
     let margin = config.gripper_stall_fraction;
     let still_below = config.gripper_still_fraction * peak;
     let candidate: Vec<bool> = (0..n)
@@ -584,9 +628,40 @@ pub fn gripper_hold(
         if !(first..=last).any(|t| command[t] < config.gripper_closed_below) {
             continue;
         }
+        // a soft landing (the fingers slow down onto the object, as a position profile that ends
+        // at its width does) creeps the last fraction of a millimetre while already slow: the hold
+        // starts when they come to rest; an impact (they arrive at speed) is the touch itself
+        let landing = if first > 0 { speed[first - 1] } else { 0.0 };
+        let first = if landing < SOFT_LANDING * closing {
+            first + arrival(&position[first..=last], widest)
+        } else {
+            first
+        };
         hold[first..=last].iter_mut().for_each(|h| *h = true);
     }
     hold
+}
+
+/// Where fingers that stand still (slower than the still threshold) have come to rest on the object:
+/// the first step of a still stretch `p` within the stretch's noise of its resting opening (the
+/// median), skipping the leading steps on which they still creep towards it. A gripper that slows
+/// down onto the object (a position profile that ends at the object's width) is still slow before
+/// the pads touch; one that hits the object at speed rests from the first still step. The noise is
+/// 3 robust σ (1.4826 · MAD) of the stretch around its median, at least `ARRIVAL_RESOLUTION` of the
+/// widest opening (noise-free openings).
+fn arrival(p: &[f64], widest: f64) -> usize {
+    let mut sorted = p.to_vec();
+    sorted.sort_by(|a, b| a.total_cmp(b));
+    let rest = sorted[sorted.len() / 2];
+    let mad = median_abs(&p.iter().map(|x| x - rest).collect::<Vec<_>>());
+    let tolerance = (3.0 * 1.4826 * mad).max(ARRIVAL_RESOLUTION * widest.abs());
+    let mut first = 0;
+    // creeping: still wider than the resting opening and closing (a rebound off the object, wider
+    // after the impact, is contact already)
+    while first + 1 < p.len() && p[first] - rest > tolerance && p[first + 1] < p[first] {
+        first += 1;
+    }
+    first
 }
 
 /// Weighted ridge least squares (ridge per unit of total weight; none on the last, constant column).
@@ -622,6 +697,8 @@ struct Counts {
     onset: usize,
     release: usize,
     window: usize,
+    /// Half-width of the derivative window, steps.
+    derivative: usize,
 }
 
 impl Counts {
@@ -635,6 +712,7 @@ impl Counts {
             onset: n(config.onset_s),
             release: n(config.release_s),
             window: n(config.window_s).max(5),
+            derivative: n(config.derivative_half_width_s),
         }
     }
 }
@@ -648,6 +726,24 @@ struct ModelInputs<'a> {
     counts: Counts,
     /// Lower bound of each monitored joint's σ, N·m.
     floor: &'a [f64],
+    /// Steps at which a gripper's hold has just ended: the contact it held ends with it, and the AR
+    /// models restart from the residuals that follow, as at the episode's start.
+    restart: &'a [bool],
+}
+
+/// The regressors of one joint's torque model at velocity `v` and acceleration `a`: what the URDF's
+/// RNEA leaves out, `r ≈ b_v q̇ + Σ b_c,i tanh(q̇/ε_i) [+ I_a q̈] + b_0`: viscous damping, Coulomb
+/// friction smoothed at each `coulomb_velocities` ε_i, with `armature` the reflected rotor inertia
+/// `I_a = J_rotor N²` of the drive (no URDF holds it; on a harmonic drive with N ≈ 100 it is of the
+/// order of the link inertia itself), and an offset. Columns in that order.
+fn joint_basis(config: &ContactConfig, v: f64, a: f64) -> Vec<f64> {
+    let mut b = vec![v];
+    b.extend(config.coulomb_velocities.iter().map(|e| (v / e).tanh()));
+    if config.armature {
+        b.push(a);
+    }
+    b.push(1.0);
+    b
 }
 
 /// Fit friction and AR models on the steps marked `free`, then run the online detector.
@@ -662,16 +758,7 @@ fn run_pass(
     let nj = raw.first().map_or(0, |r| r.len());
     let p = config.ar_order;
     let free_steps: Vec<usize> = (0..steps).filter(|&t| free[t]).collect();
-    // friction (and reflected inertia): r ≈ b_v q̇ + Σ b_c,i tanh(q̇/ε_i) [+ I_a q̈] + b_0
-    let basis = |v: f64, a: f64| -> Vec<f64> {
-        let mut b = vec![v];
-        b.extend(config.coulomb_velocities.iter().map(|e| (v / e).tanh()));
-        if config.armature {
-            b.push(a);
-        }
-        b.push(1.0);
-        b
-    };
+    let basis = |v: f64, a: f64| joint_basis(config, v, a);
     let nb = config.coulomb_velocities.len() + 2 + usize::from(config.armature);
     let mut residual = vec![vec![0.0; nj]; steps];
     let designs: Vec<DMatrix<f64>> = (0..nj)
@@ -736,9 +823,22 @@ fn run_pass(
             coefs = fit_all(&w);
         }
     }
+    // static friction: at rest a joint's friction is anywhere within ±(its Coulomb level), whatever
+    // torque the controller was last applying when it stuck, so a jump of the residual within that
+    // band is not evidence of contact. Band Σ|b_c,i| (1 − |tanh(q̇/ε_i)|): the full Coulomb level
+    // at rest, none in motion.
+    let mut band = vec![vec![0.0; nj]; steps];
     for t in 0..steps {
         for k in 0..nj {
             residual[t][k] = residual_of(&coefs, t, k);
+            if config.static_friction {
+                band[t][k] = config
+                    .coulomb_velocities
+                    .iter()
+                    .enumerate()
+                    .map(|(i, e)| coefs[k][1 + i].abs() * (1.0 - (velocity[t][k] / e).tanh().abs()))
+                    .sum();
+            }
         }
     }
     // AR(p) per joint on rows whose step and its p predecessors are free: r_t = c + Σ a_i r_{t-i}
@@ -793,7 +893,25 @@ fn run_pass(
     // last contact-free one): the forecast error's σ is the innovation σ times √Σψ²
     let mut psi: Vec<Vec<f64>> = vec![vec![1.0]; nj];
     let mut psi_sq = vec![1.0_f64; nj];
+    let mut warm = 0usize;
     for t in p..steps {
+        if input.restart[t] {
+            in_contact = false;
+            above = 0;
+            below = 0;
+            warm = p;
+        }
+        if warm > 0 {
+            // re-seed the AR history with the residuals after the hold, untested
+            warm -= 1;
+            for k in 0..nj {
+                history[k].rotate_right(1);
+                history[k][0] = residual[t][k];
+                psi[k].truncate(1);
+                psi_sq[k] = 1.0;
+            }
+            continue;
+        }
         let mut worst = 0.0_f64;
         for k in 0..nj {
             let (coef, mean) = &ar[k];
@@ -804,7 +922,7 @@ fn run_pass(
             predictions[k] = pred;
             let s = window_sigma(&windows[k], sigma[k], input.floor[k]).max(sigma[k])
                 * psi_sq[k].sqrt();
-            let z = ((residual[t][k] - pred) / s).abs();
+            let z = ((residual[t][k] - pred).abs() - band[t][k]).max(0.0) / s;
             worst = worst.max(z);
         }
         statistic[t] = worst;
@@ -936,4 +1054,61 @@ fn check_rows(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    // Test module: a failed unwrap is a failed test.
+    #![allow(clippy::unwrap_used)]
+
+    use super::*;
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+
+    /// Known answer: a joint torque made of reflected inertia 0.7 kg·m², viscous damping 3 N·m·s/rad,
+    /// Coulomb friction 2 N·m (smoothed at 0.01 rad/s, the model's first ε) and an offset of 0.1
+    /// N·m, plus 0.05 N·m of noise, over a multi-sine motion (up to 1.8 rad/s) at 20 Hz: the least-squares fit of the
+    /// torque model recovers the armature within 5 %, damping and Coulomb level within 10 %.
+    #[test]
+    fn torque_model_recovers_armature_damping_and_coulomb() {
+        let config = ContactConfig::default();
+        assert!(
+            config.armature,
+            "reflected inertia is part of the default model"
+        );
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let noise = Normal::new(0.0, 0.05).unwrap();
+        let steps = 400;
+        let (mut rows, mut y) = (Vec::new(), Vec::new());
+        for t in 0..steps {
+            let time = t as f64 / 20.0;
+            let v = 1.2 * (0.7 * time).sin() + 0.6 * (1.9 * time + 0.4).sin();
+            let a = 1.2 * 0.7 * (0.7 * time).cos() + 0.6 * 1.9 * (1.9 * time + 0.4).cos();
+            rows.push(joint_basis(&config, v, a));
+            y.push(0.7 * a + 3.0 * v + 2.0 * (v / 0.01).tanh() + 0.1 + noise.sample(&mut rng));
+        }
+        let nb = rows[0].len();
+        let design = DMatrix::from_fn(steps, nb, |t, c| rows[t][c]);
+        let coef = weighted_fit(
+            &design,
+            &DVector::from_vec(y),
+            &vec![1.0; steps],
+            config.friction_ridge,
+        );
+        let armature = coef[nb - 2];
+        let (viscous, coulomb, offset) = (coef[0], coef[1] + coef[2], coef[nb - 1]);
+        // the armature column is separable (acceleration); viscous and Coulomb share the smoothed
+        // term tanh(q̇/0.1), which the ridge keeps small: they trade a few percent
+        for (what, got, want, tolerance) in [
+            ("armature", armature, 0.7, 0.05),
+            ("viscous", viscous, 3.0, 0.1),
+            ("coulomb", coulomb, 2.0, 0.1),
+        ] {
+            assert!(
+                (got - want).abs() < tolerance * want,
+                "{what}: {got} vs {want}"
+            );
+        }
+        assert!((offset - 0.1).abs() < 0.05, "offset {offset}");
+    }
 }
