@@ -547,6 +547,17 @@ fn bad_rlbench_datasets_are_refused_by_name() {
     );
     assert!(!dir.join("out/rlbench/bimanual_lift_tray").exists());
 
+    // an --out holding a folder of the user's named like ropa's: refused, untouched
+    std::fs::create_dir_all(dir.join("users/rlbench/mine")).unwrap();
+    std::fs::write(dir.join("users/rlbench/mine/notes.txt"), b"mine").unwrap();
+    let (code, err) = augment(&c, &["users"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("refusing to write into it"), "{err}");
+    assert_eq!(
+        files(&dir.join("users")),
+        BTreeSet::from([PathBuf::from("rlbench/mine/notes.txt")])
+    );
+
     // shards are not for RLBench datasets yet
     let (code, err) = augment(&c, &["out", "--shard", "0/2"]);
     assert_eq!(code, Some(2), "{err}");

@@ -21,8 +21,6 @@ use crate::task::{atomic, Task, UsageError};
 
 /// The subdirectories ropa writes under `--out`.
 pub const SUBDIRS: [&str; 4] = ["original", "augmented", "provenance", "report"];
-/// The subdirectories of a run on another format's dataset (see [`super::rlbench`]).
-pub const FORMAT_DIRS: [&str; 2] = [super::rlbench::CONVERTED, super::rlbench::EXPORTED];
 /// The lock file of a run.
 pub const LOCK: &str = ".ropa-lock";
 
@@ -218,20 +216,33 @@ pub fn relative(out: &Path, p: &Path) -> String {
         .into_owned()
 }
 
-/// Does `dir` hold nothing but ropa's own entries (its subdirectories, lock, temporaries)?
+/// Does `dir` hold nothing but ropa's own entries (its subdirectories, lock, temporaries)? Without a
+/// manifest, `converted/` counts as ropa's only while it holds nothing but `.mcap` files and ropa's
+/// temporaries (an interrupted conversion), and `rlbench/` never does (it is written after the
+/// manifest): a folder of the user's by those names is not written into.
 fn only_ours(dir: &Path) -> anyhow::Result<bool> {
     if !dir.exists() {
         return Ok(true);
     }
+    let converted_only = |d: &Path| {
+        std::fs::read_dir(d).is_ok_and(|it| {
+            it.flatten().all(|e| {
+                let n = e.file_name().to_string_lossy().into_owned();
+                e.file_type().is_ok_and(|t| t.is_file())
+                    && (n.ends_with(".mcap") || atomic::is_ropa_temporary(&n))
+            })
+        })
+    };
     Ok(!std::fs::read_dir(dir)
         .with_context(|| format!("reading {}", dir.display()))?
         .flatten()
         .any(|e| {
             let n = e.file_name().to_string_lossy().into_owned();
-            !(SUBDIRS.contains(&n.as_str())
-                || FORMAT_DIRS.contains(&n.as_str())
+            let ours = SUBDIRS.contains(&n.as_str())
+                || (n == super::rlbench::CONVERTED && converted_only(&e.path()))
                 || n == LOCK
-                || atomic::is_ropa_temporary(&n))
+                || atomic::is_ropa_temporary(&n);
+            !ours
         }))
 }
 
