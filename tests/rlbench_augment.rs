@@ -120,6 +120,15 @@ fn close(a: &Value, b: &Value, tol: f64) -> bool {
     }
 }
 
+/// `ropa demo-data`: one 60-step twin episode in `dir` (`episode_0000.mcap`, `task.toml`).
+fn make_twin(dir: &Path, size: u32, seed: u64) {
+    run(ropa()
+        .args(["demo-data", "--out"])
+        .arg(dir)
+        .args(["--episodes", "1", "--steps", "60"])
+        .args(["--size", &size.to_string(), "--seed", &seed.to_string()]));
+}
+
 #[test]
 fn peract2_folders_are_augmented_and_written_back_in_their_own_layout() {
     let Some(py) = python() else {
@@ -128,19 +137,7 @@ fn peract2_folders_are_augmented_and_written_back_in_their_own_layout() {
     let dir = std::env::temp_dir().join(format!("ropa-rlbench-augment-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    run(ropa()
-        .args(["demo-data", "--out"])
-        .arg(dir.join("twin"))
-        .args([
-            "--episodes",
-            "1",
-            "--steps",
-            "60",
-            "--size",
-            "48",
-            "--seed",
-            "5",
-        ]));
+    make_twin(&dir.join("twin"), 48, 5);
     // the MCAP dataset under the name the folder converts to (the perturbation seeds follow the name)
     std::fs::create_dir_all(dir.join("mcap")).unwrap();
     std::fs::copy(
@@ -498,10 +495,7 @@ fn bad_rlbench_datasets_are_refused_by_name() {
         .arg(script("make_peract2_episodes.py"))
         .arg(dir.join("data"))
         .args(["--episodes", "2", "--steps", "3", "--size", "16"]));
-    run(ropa()
-        .args(["demo-data", "--out"])
-        .arg(dir.join("twin"))
-        .args(["--episodes", "1", "--steps", "60", "--size", "16"]));
+    make_twin(&dir.join("twin"), 16, 0);
     let twin = std::fs::read_to_string(dir.join("twin/task.toml"))
         .unwrap()
         .replace("urdf = \"ur5.urdf\"", "urdf = \"twin/ur5.urdf\"");
@@ -604,5 +598,147 @@ fn bad_rlbench_datasets_are_refused_by_name() {
         before,
         "the input dataset changed"
     );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `ropa convert` from MCAP writes the twin as the independent Python writer does: Python unpickles
+/// ropa's record into PerAct2's classes and finds the same values; and converted back, the folder is
+/// the twin again.
+#[test]
+fn the_twin_converted_by_ropa_is_what_pythons_writer_makes() {
+    let Some(py) = python() else {
+        return;
+    };
+    let dir = std::env::temp_dir().join(format!("ropa-rlbench-convert-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    make_twin(&dir.join("twin"), 32, 3);
+    let (twin, task) = (
+        dir.join("twin/episode_0000.mcap"),
+        dir.join("twin/task.toml"),
+    );
+    let (ours, theirs) = (dir.join("ropa/episode0"), dir.join("python/episode0"));
+    let said = run(ropa()
+        .args(["convert", "--in"])
+        .arg(&twin)
+        .arg("--out")
+        .arg(&ours)
+        .arg("--config")
+        .arg(&task));
+    assert!(said.contains("60 steps, cameras front"), "{said}");
+    run(Command::new(&py)
+        .arg(script("twin_as_peract2.py"))
+        .arg(&twin)
+        .arg(&task)
+        .arg(&theirs));
+    let dump = |d: &Path| -> Value {
+        serde_json::from_str(&run(Command::new(&py)
+            .arg(script("make_peract2_episodes.py"))
+            .arg("--dump")
+            .arg(d.join("low_dim_obs.pkl"))))
+        .unwrap()
+    };
+    let (mut a, mut b) = (dump(&ours), dump(&theirs));
+    // the clip range: ropa writes the camera's own (0.01-20 m), the script a micrometre range; q and
+    // -q are the same rotation (the sign is the one of the largest component in both)
+    for d in [&mut a, &mut b] {
+        for o in d["_observations"].as_array_mut().unwrap() {
+            o["misc"]["front_camera_far"] = Value::Null;
+            for side in ["left", "right"] {
+                let q = &mut o[side]["gripper_pose"]["values"];
+                let v: Vec<f64> = q
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|x| x.as_f64().unwrap())
+                    .collect();
+                let big =
+                    v[3..]
+                        .iter()
+                        .copied()
+                        .fold(0.0_f64, |m, x| if x.abs() > m.abs() { x } else { m });
+                let s = big.signum();
+                let w: Vec<f64> = v
+                    .iter()
+                    .enumerate()
+                    .map(|(i, x)| if i >= 3 { x * s } else { *x })
+                    .collect();
+                *q = serde_json::to_value(w).unwrap();
+            }
+        }
+    }
+    assert!(close(&a, &b, 1e-12), "the records differ");
+    for kind in ["rgb", "mask"] {
+        assert_eq!(
+            files(&ours.join(format!("front_{kind}"))),
+            files(&theirs.join(format!("front_{kind}")))
+        );
+    }
+    let (ra, rb) = (
+        rlbench::read_record(&ours).unwrap(),
+        rlbench::read_record(&theirs).unwrap(),
+    );
+    for t in 0..60 {
+        let png = |d: &Path, k: &str| d.join(format!("front_{k}/{k}_{t:04}.png"));
+        assert_eq!(
+            rlbench::read_rgb(&png(&ours, "rgb")).unwrap(),
+            rlbench::read_rgb(&png(&theirs, "rgb")).unwrap()
+        );
+        let (ca, cb) = (&ra.steps[t].cameras[0], &rb.steps[t].cameras[0]);
+        let (_, _, da) = rlbench::read_depth(&png(&ours, "depth"), ca.near, ca.far).unwrap();
+        let (_, _, db) = rlbench::read_depth(&png(&theirs, "depth"), cb.near, cb.far).unwrap();
+        for (x, y) in da.iter().zip(&db) {
+            assert!(
+                (x.is_nan() && y.is_nan()) || (x - y).abs() < 2e-6,
+                "{x} {y}"
+            );
+        }
+    }
+    // and back: ropa's folder read by ropa is the twin
+    let back = dir.join("back.mcap");
+    let (code, err) = status_of(
+        ropa()
+            .args(["convert", "--in"])
+            .arg(&ours)
+            .arg("--out")
+            .arg(&back),
+    );
+    assert_eq!(code, Some(1), "{err}");
+    assert!(
+        err.contains("Panda names need 7") && err.contains("--config"),
+        "{err}"
+    );
+    run(ropa()
+        .args(["convert", "--fps", "10", "--in"])
+        .arg(&ours)
+        .arg("--out")
+        .arg(&back)
+        .arg("--config")
+        .arg(&task));
+    let config = Task::load(&task).unwrap().file.episode;
+    let original = read_episode(&twin, &config).unwrap();
+    let again = read_episode(&back, &config).unwrap();
+    for (x, y) in original.steps.iter().zip(&again.steps) {
+        assert_eq!(x.left.positions, y.left.positions);
+        assert_eq!(x.right.efforts, y.right.efforts);
+        assert_eq!(x.left.velocities, y.left.velocities);
+        assert_eq!(
+            x.right.action.joint_positions,
+            y.right.action.joint_positions
+        );
+        assert_eq!(x.cameras[0].rgb, y.cameras[0].rgb);
+    }
+    // an existing folder is not replaced without --force
+    let (code, err) = status_of(
+        ropa()
+            .args(["convert", "--in"])
+            .arg(&twin)
+            .arg("--out")
+            .arg(&ours)
+            .arg("--config")
+            .arg(&task),
+    );
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("--force"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }

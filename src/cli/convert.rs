@@ -1,3 +1,6 @@
+//! `ropa convert --in FILE.mcap --out EPISODE_DIR --config TASK.toml [--force]`: an MCAP episode as an
+//! RLBench / PerAct2 episode folder ([`crate::pipeline::to_rlbench`]).
+//!
 //! `ropa convert --in EPISODE_DIR --out FILE.mcap [--fps 20] [--cameras a,b] [--force]`: an RLBench /
 //! PerAct2 episode folder as a ROS 2 MCAP episode that every other command reads (`ropa augment`,
 //! `contacts`, `render-skeleton`). Arms become `left_panda_joint1…7` / `right_…` with efforts from
@@ -17,12 +20,16 @@ use super::UsageError;
 /// Flags of `ropa convert`.
 #[derive(Debug, clap::Args)]
 pub struct ConvertArgs {
-    /// The RLBench / PerAct2 episode folder (holding low_dim_obs.pkl).
+    /// The RLBench / PerAct2 episode folder (holding low_dim_obs.pkl), or an MCAP episode.
     #[arg(long = "in")]
     pub input: PathBuf,
-    /// The MCAP file to write.
+    /// The MCAP file to write (from a folder), or the episode folder to write (from MCAP).
     #[arg(long)]
     pub out: PathBuf,
+    /// The task config: from MCAP, the episode's topics, joints, cameras and rig (the gripper poses
+    /// by forward kinematics); from a folder, the names to write (default: Panda names, /<cam>/rgb).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     /// Steps per second of the record (RLBench demos: 20).
     #[arg(long, default_value_t = 20.0)]
     pub fps: f64,
@@ -36,6 +43,29 @@ pub struct ConvertArgs {
 
 /// Run `ropa convert`.
 pub fn run(args: &ConvertArgs) -> anyhow::Result<()> {
+    if args.input.is_file() {
+        let Some(config) = &args.config else {
+            return Err(UsageError(format!(
+                "--in {}: converting an MCAP episode to an RLBench folder needs --config TASK.toml (its topics, joints, cameras and rig)",
+                args.input.display()
+            ))
+            .into());
+        };
+        let task = crate::task::Task::load(config)?;
+        let report = crate::pipeline::to_rlbench::mcap_to_rlbench(
+            &task,
+            &args.input,
+            &args.out,
+            args.force,
+        )?;
+        println!(
+            "{}: {} steps, cameras {} (RLBench / PerAct2 episode folder)",
+            report.dir.display(),
+            report.steps,
+            report.cameras.join(", ")
+        );
+        return Ok(());
+    }
     if !rlbench::is_episode_dir(&args.input) {
         return Err(UsageError(format!(
             "--in {}: not an RLBench episode folder (no low_dim_obs.pkl)",
@@ -50,10 +80,15 @@ pub fn run(args: &ConvertArgs) -> anyhow::Result<()> {
         ))
         .into());
     }
+    // with a task config, its [episode] table names the joints, topics and cameras
+    let layout = match &args.config {
+        Some(config) => Some(crate::task::Task::load(config)?.file.episode),
+        None => None,
+    };
     let options = EpisodeOptions {
         fps: args.fps,
         cameras: args.cameras.clone(),
-        layout: None,
+        layout,
     };
     let record = rlbench::read_record(&args.input)?;
     let (meta, config, chosen) = rlbench::episode_layout(&record, &options)?;

@@ -74,6 +74,22 @@ pub struct NdArray {
     pub source: Option<Range<usize>>,
 }
 
+impl NdArray {
+    /// A little-endian float64 array (numpy's default `<f8`) of `shape`, C order.
+    pub fn f8(shape: Vec<usize>, values: &[f64]) -> NdArray {
+        NdArray {
+            dtype: Dtype {
+                kind: Kind::Float,
+                size: 8,
+                little_endian: true,
+            },
+            shape,
+            data: values.iter().flat_map(|v| v.to_le_bytes()).collect(),
+            source: None,
+        }
+    }
+}
+
 /// Why a pickle was refused: the byte offset of the opcode and what was wrong there.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PickleError {

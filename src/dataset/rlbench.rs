@@ -220,6 +220,16 @@ pub fn rgb_png(image: &image::RgbImage) -> Result<Vec<u8>, String> {
     Ok(out.into_inner())
 }
 
+/// A PNG of an all-zero 8-bit mask (ropa writes no object masks).
+pub fn mask_png(width: u32, height: u32) -> Result<Vec<u8>, String> {
+    let image = image::GrayImage::new(width, height);
+    let mut out = std::io::Cursor::new(Vec::new());
+    image
+        .write_to(&mut out, image::ImageFormat::Png)
+        .map_err(|e| format!("cannot encode PNG: {e}"))?;
+    Ok(out.into_inner())
+}
+
 /// A PNG of depth in metres in RLBench's 24-bit code between `near` and `far` (a `<cam>_depth/` frame).
 pub fn depth_png(
     width: u32,
@@ -1019,6 +1029,18 @@ pub fn episode_layout(
                 cameras: configs,
                 ..l.clone()
             }
+        }
+        None if record.steps[0].left.joint_positions.len() != 7
+            || record.steps[0].right.joint_positions.len() != 7 =>
+        {
+            return fail(
+                &pkl,
+                format!(
+                    "step 0: {} and {} joint positions: Panda names need 7 per arm (name them with a task config: --config TASK.toml)",
+                    record.steps[0].left.joint_positions.len(),
+                    record.steps[0].right.joint_positions.len()
+                ),
+            )
         }
         None => EpisodeConfig {
             reference_topic: configs[0].image.clone(),

@@ -11,6 +11,7 @@ pub mod export;
 pub mod merge;
 pub mod npy;
 pub mod report;
+pub mod to_rlbench;
 pub mod views;
 
 pub use export::{export_pairs, ExportReport};

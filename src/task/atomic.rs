@@ -323,6 +323,28 @@ pub fn write_png(path: &Path, image: &image::RgbImage) -> Result<u64, AtomicErro
     f.commit()
 }
 
+/// A fresh temporary folder beside `target` (`.<name>.ropa-tmp-<pid>`, an earlier one of this
+/// process removed), for a folder built whole and then renamed into place.
+pub fn temporary_folder(target: &Path) -> Result<PathBuf, AtomicError> {
+    let parent = match target.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    let name = target
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = parent.join(format!(".{name}{TEMP_MARKER}{}", std::process::id()));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(|source| AtomicError::Io {
+            path: tmp.clone(),
+            what: "cannot remove an earlier temporary folder",
+            source,
+        })?;
+    }
+    Ok(tmp)
+}
+
 /// Remove ropa's temporary files (names carrying [`TEMP_MARKER`]) from `dir`, not recursively; other
 /// files are never touched. Returns how many were removed.
 pub fn remove_stale_temporaries(dir: &Path) -> usize {

@@ -263,7 +263,7 @@ def main():
         observations.append(
             observation.BimanualObservation(
                 perception_data={},
-                task_low_dim_state=np.zeros(4),
+                task_low_dim_state=np.zeros(0),
                 misc=misc,
                 right=arm_data["right"],
                 left=arm_data["left"],

@@ -36,7 +36,7 @@ use crate::episode::{DepthEncoding, EpisodeMeta, EpisodeReader, WriteOptions};
 use crate::robot::mount::{fit_mount, fit_rigid_mount, rigid, TipFrom};
 use crate::robot::rig::Side;
 use crate::robot::{frame_pose, Pose, RobotData};
-use crate::task::atomic::{self, Policy, TEMP_MARKER};
+use crate::task::atomic::{self, Policy};
 use crate::task::{Task, UsageError};
 
 /// The folder under DIR of the converted episodes (ropa's inputs of the stages).
@@ -606,14 +606,7 @@ fn write_folder(
     replaced: &BTreeMap<PathBuf, Vec<u8>>,
 ) -> anyhow::Result<()> {
     let parent = target.parent().unwrap_or(Path::new("."));
-    let name = target
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = parent.join(format!(".{name}{TEMP_MARKER}{}", std::process::id()));
-    if tmp.exists() {
-        std::fs::remove_dir_all(&tmp).with_context(|| format!("removing {}", tmp.display()))?;
-    }
+    let tmp = atomic::temporary_folder(target)?;
     let mut written = 0;
     copy_tree(src, &tmp, Path::new(""), replaced, 0, &mut written)?;
     let in_src = replaced.keys().filter(|k| src.join(k).is_file()).count();
