@@ -120,6 +120,37 @@ fn close(a: &Value, b: &Value, tol: f64) -> bool {
     }
 }
 
+/// The twin's task config for its RLBench folder at `path`: no bases (they are fitted from the
+/// record), the gripper as the Franka hand's finger travel (0.04 m open) mapped onto the 2F-85
+/// opening of the twin's model.
+fn folder_config(twin_task: &str, path: &str) -> String {
+    twin_task
+        .lines()
+        .filter(|l| !l.starts_with("world_from_base"))
+        .collect::<Vec<_>>()
+        .join("\n")
+        .replace(
+            "path = \".\"",
+            &format!("path = \"{path}\"\nformat = \"rlbench\"\nfps = 10"),
+        )
+        .replace(
+            "gripper_joint = \"robotiq_opening_joint\"",
+            "gripper_joint = \"robotiq_opening_joint\"\ngripper = { recorded_open = 0.04, recorded_closed = 0.0 }",
+        )
+}
+
+/// `ropa augment --config CONFIG --out OUT` in `dir`, which must succeed.
+fn augment_in(dir: &Path, config: &str, out: &str) {
+    run(ropa().current_dir(dir).args([
+        "augment",
+        "--config",
+        config,
+        "--no-progress",
+        "--out",
+        out,
+    ]));
+}
+
 /// `ropa demo-data`: one 60-step twin episode in `dir` (`episode_0000.mcap`, `task.toml`).
 fn make_twin(dir: &Path, size: u32, seed: u64) {
     run(ropa()
@@ -164,28 +195,11 @@ fn peract2_folders_are_augmented_and_written_back_in_their_own_layout() {
     // the folder records the Franka hand's finger travel (0.04 m open); the twin's model joint is
     // the 2F-85 opening
     // and the folder's config gives no bases: they are fitted from the recorded gripper poses
-    let folder_task = twin_task
-        .lines()
-        .filter(|l| !l.starts_with("world_from_base"))
-        .collect::<Vec<_>>()
-        .join("\n")
-        .replace("path = \".\"", "path = \"peract2/lift_ball\"\nformat = \"rlbench\"\nfps = 10")
-        .replace(
-            "gripper_joint = \"robotiq_opening_joint\"",
-            "gripper_joint = \"robotiq_opening_joint\"\ngripper = { recorded_open = 0.04, recorded_closed = 0.0 }",
-        )
-        + &tail;
+    let folder_task = folder_config(&twin_task, "peract2/lift_ball") + &tail;
     std::fs::write(dir.join("mcap.toml"), &mcap_task).unwrap();
     std::fs::write(dir.join("folder.toml"), &folder_task).unwrap();
     for (config, out) in [("mcap.toml", "out-mcap"), ("folder.toml", "out-folder")] {
-        run(ropa().current_dir(&dir).args([
-            "augment",
-            "--config",
-            config,
-            "--no-progress",
-            "--out",
-            out,
-        ]));
+        augment_in(&dir, config, out);
     }
 
     // the bases fitted from the record are the twin's
@@ -728,6 +742,59 @@ fn the_twin_converted_by_ropa_is_what_pythons_writer_makes() {
         );
         assert_eq!(x.cameras[0].rgb, y.cameras[0].rgb);
     }
+    // augmented from the folder ropa wrote and from the MCAP file, the eval figures agree
+    std::fs::create_dir_all(dir.join("mcap")).unwrap();
+    std::fs::copy(&twin, dir.join("mcap/episode0.mcap")).unwrap();
+    std::fs::copy(
+        dir.join("twin/episode_0000.truth.json"),
+        dir.join("mcap/episode0.truth.json"),
+    )
+    .unwrap();
+    let twin_task = std::fs::read_to_string(&task)
+        .unwrap()
+        .replace("urdf = \"ur5.urdf\"", "urdf = \"twin/ur5.urdf\"");
+    let tail = format!(
+        "\n[synth]\nrgb_model = \"{m}/demo-rgb\"\ndepth_model = \"{m}/demo-depth\"\nsteps = 2\ndepth_steps = 2\n",
+        m = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models").display()
+    );
+    let folder_task = folder_config(&twin_task, "ropa/episode0") + &tail;
+    std::fs::write(
+        dir.join("mcap.toml"),
+        twin_task.replace("path = \".\"", "path = \"mcap\"") + &tail,
+    )
+    .unwrap();
+    std::fs::write(dir.join("folder.toml"), folder_task).unwrap();
+    let mut figures = Vec::new();
+    for (config, out) in [("mcap.toml", "out-mcap"), ("folder.toml", "out-folder")] {
+        augment_in(&dir, config, out);
+        let report: Value = serde_json::from_str(&run(ropa().current_dir(&dir).args([
+            "eval",
+            "--config",
+            config,
+            "--augmented",
+            out,
+            "--json",
+        ])))
+        .unwrap();
+        figures.push(report);
+    }
+    eprintln!(
+        "eval from MCAP: {}\neval from the folder: {}",
+        figures[0], figures[1]
+    );
+    // a replaced state's depth is 16UC1 millimetres from MCAP, 32FC1 from the folder: 0.5 mm
+    assert!(
+        close(&figures[0], &figures[1], 5e-4),
+        "the eval figures differ"
+    );
+    // the truth travelled with the folder: contact F1 and the image figures are computed
+    assert!(
+        figures[1]["contact_f1"].as_f64().is_some_and(|f| f > 0.9),
+        "{}",
+        figures[1]
+    );
+    assert_eq!(figures[1]["images"], 7, "{}", figures[1]);
+
     // an existing folder is not replaced without --force
     let (code, err) = status_of(
         ropa()

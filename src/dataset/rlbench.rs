@@ -127,6 +127,11 @@ pub fn is_episode_dir(dir: &Path) -> bool {
     dir.join("low_dim_obs.pkl").is_file()
 }
 
+/// A twin episode's `ropa.scene` record, as JSON, in a folder `ropa convert` wrote from MCAP.
+pub const SCENE_FILE: &str = "ropa_scene.json";
+/// A twin episode's contact truth in a folder `ropa convert` wrote from MCAP.
+pub const TRUTH_FILE: &str = "ropa_truth.json";
+
 /// The most episode folders one dataset path may hold.
 pub const MAX_EPISODES: usize = 1_000_000;
 

@@ -12,6 +12,8 @@
 //!   diag(−1, −1, 1), negative focal lengths, near/far) and the executed joint-position action (the
 //!   recorded command);
 //! - `variation_descriptions.pkl` (the goal) and `variation_number.pkl` (0);
+//! - for a twin episode, ropa's own truth beside it: `ropa_scene.json` (its `ropa.scene` record) and
+//!   `ropa_truth.json` (its contact truth), which the conversion back carries into the MCAP episode;
 //! - per camera `<cam>_rgb/rgb_0000.png`, `<cam>_depth/depth_0000.png` (RLBench's 24-bit code between
 //!   the camera's near and far, or 0.01 m and 0.01 + (2²⁴ − 1) µm when it has none: micrometre steps;
 //!   invalid depth as the far code) and `<cam>_mask/mask_0000.png` (zeros: ropa has no masks).
@@ -134,6 +136,19 @@ pub fn mcap_to_rlbench(
             ],
         );
         let goal = meta.language_goal.clone().unwrap_or_default();
+        // ropa's own truth of a twin episode travels with the folder (ropa_scene.json,
+        // ropa_truth.json), so `ropa eval` works on an augmented RLBench run of it
+        if let Some(scene) = crate::episode::read_metadata(mcap, crate::demo::scene::SCENE_RECORD)?
+        {
+            atomic::write(
+                &tmp.join(rlbench::SCENE_FILE),
+                serde_json::to_string(&scene)?.as_bytes(),
+            )?;
+        }
+        let truth = mcap.with_extension("truth.json");
+        if truth.is_file() {
+            atomic::copy(&truth, &tmp.join(rlbench::TRUTH_FILE))?;
+        }
         for (file, value) in [
             ("low_dim_obs.pkl", demo),
             (

@@ -217,7 +217,8 @@ pub fn relative(out: &Path, p: &Path) -> String {
 }
 
 /// Does `dir` hold nothing but ropa's own entries (its subdirectories, lock, temporaries)? Without a
-/// manifest, `converted/` counts as ropa's only while it holds nothing but `.mcap` files and ropa's
+/// manifest, `converted/` counts as ropa's only while it holds nothing but `.mcap` files, their
+/// truth sidecars and ropa's
 /// temporaries (an interrupted conversion), and `rlbench/` never does (it is written after the
 /// manifest): a folder of the user's by those names is not written into.
 fn only_ours(dir: &Path) -> anyhow::Result<bool> {
@@ -229,7 +230,9 @@ fn only_ours(dir: &Path) -> anyhow::Result<bool> {
             it.flatten().all(|e| {
                 let n = e.file_name().to_string_lossy().into_owned();
                 e.file_type().is_ok_and(|t| t.is_file())
-                    && (n.ends_with(".mcap") || atomic::is_ropa_temporary(&n))
+                    && (n.ends_with(".mcap")
+                        || n.ends_with(".truth.json")
+                        || atomic::is_ropa_temporary(&n))
             })
         })
     };

@@ -205,7 +205,20 @@ fn convert_one(task: &Task, dir: &Path, s: &Source) -> anyhow::Result<PathBuf> {
             options.fps,
         )?)?;
     }
+    // a twin's own truth, when ropa wrote the folder from one: the scene record and the contact truth
+    let scene = s.dir.join(rlbench::SCENE_FILE);
+    if scene.is_file() {
+        let text = std::fs::read_to_string(&scene)
+            .with_context(|| format!("reading {}", scene.display()))?;
+        let record: BTreeMap<String, String> = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a metadata record", scene.display()))?;
+        writer.write_metadata(crate::demo::scene::SCENE_RECORD, record)?;
+    }
     atomic::finish_episode(writer)?;
+    let truth = s.dir.join(rlbench::TRUTH_FILE);
+    if truth.is_file() {
+        atomic::copy(&truth, &target.with_extension("truth.json"))?;
+    }
     Ok(target)
 }
 
