@@ -22,7 +22,7 @@ export ROPA_VENV
 # --enable-shared, so libpython3.11.so exists; build.rs sets an rpath to it).
 export PYO3_PYTHON := $(ROPA_VENV)/bin/python
 
-.PHONY: help demo test sysdeps venv lerobot-venv build check fmt bench bench-pyrender bench-perturb-baseline contact-sweep fuzz faults test-slurm test-ray test-devices test-cluster clean-venv
+.PHONY: help demo test sysdeps venv lerobot-venv lerobot06-venv build check fmt bench bench-pyrender bench-perturb-baseline contact-sweep fuzz faults test-slurm test-ray test-devices test-cluster clean-venv
 
 help:
 	@echo "make demo   - set up and run ropa on the bundled demo"
@@ -36,6 +36,7 @@ help:
 	@echo "make test-ray - a local Ray cluster (own venv): the demo in 4 shards, one failing once, merged = one run"
 	@echo "make test-devices - ropa augment --devices 0,1 (one shard process per device, then merge) = one run"
 	@echo "make test-cluster - all three"
+	@echo "make lerobot06-venv - lerobot 0.6.2 from its source (depth features; optional, used by make test when present)"
 	@echo "make contact-sweep - contact detection with the defaults on the twin and on MuJoCo episodes: the F1 / onset table"
 	@echo "virtual environment: $(ROPA_VENV)"
 
@@ -91,6 +92,16 @@ lerobot-venv:
 	  "$(LEROBOT_VENV)/bin/python" -m pip install --quiet -r scripts/lerobot-requirements.txt; \
 	  echo "$(LEROBOT_REQ_HASH)" > "$(LEROBOT_VENV)/.ropa-requirements-ok"; \
 	fi
+
+# LeRobot >= 0.6 (depth) is not on the package registry: scripts/lerobot06-venv.sh installs it from its
+# source. Optional: when it exists, make test also runs lerobot 0.6.2 on the depth datasets ropa writes
+# (tests/lerobot_depth.rs); without it those checks say they were skipped.
+LEROBOT06_VENV ?= $(ROPA_CACHE)/venv-lerobot06
+ifneq ($(wildcard $(LEROBOT06_VENV)/bin/python),)
+export LEROBOT06_VENV
+endif
+lerobot06-venv:
+	LEROBOT06_VENV="$(LEROBOT06_VENV)" scripts/lerobot06-venv.sh
 
 test: sysdeps venv lerobot-venv check
 	$(CARGO) build --locked --bin ropa

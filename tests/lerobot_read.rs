@@ -22,10 +22,12 @@
 // Test crate: a failed unwrap is a failed test.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+mod datasets;
+
+use datasets::{npy, psnr, ropa, row, run, script, snapshot};
 use ropa::episode::{read_episode, EpisodeReader};
 use ropa::pipeline::augment::EpisodeProvenance;
 use ropa::task::Task;
@@ -42,103 +44,6 @@ fn pythons() -> Option<(PathBuf, PathBuf)> {
         _ if std::env::var_os("ROPA_SKIP_PYTHON_TESTS").is_some_and(|v| v == "1") => None,
         _ => panic!("ROPA_VENV or LEROBOT_VENV is not set or has no bin/python: run `make test`, or set ROPA_SKIP_PYTHON_TESTS=1"),
     }
-}
-
-fn run(c: &mut Command) -> String {
-    let out = c.output().unwrap();
-    assert!(
-        out.status.success(),
-        "{c:?} failed: {}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-fn ropa() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_ropa"));
-    c.env("ROPA_LOG", "warn").env("OMP_NUM_THREADS", "1");
-    c
-}
-
-fn script(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/python")
-        .join(name)
-}
-
-/// A .npy file of float32/float64/uint8/int64 as (shape, f64 values).
-fn npy(path: &Path) -> (Vec<usize>, Vec<f64>) {
-    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let header_len = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
-    let header = std::str::from_utf8(&bytes[10..10 + header_len]).unwrap();
-    let descr = header
-        .split("'descr': '")
-        .nth(1)
-        .unwrap()
-        .split('\'')
-        .next()
-        .unwrap();
-    let shape: Vec<usize> = header
-        .split("'shape': (")
-        .nth(1)
-        .unwrap()
-        .split(')')
-        .next()
-        .unwrap()
-        .split(',')
-        .map(str::trim)
-        .filter(|s| !s.is_empty())
-        .map(|s| s.parse().unwrap())
-        .collect();
-    let data = &bytes[10 + header_len..];
-    let values = match descr {
-        "<f8" => data
-            .chunks_exact(8)
-            .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
-            .collect(),
-        "<f4" => data
-            .chunks_exact(4)
-            .map(|c| f64::from(f32::from_le_bytes(c.try_into().unwrap())))
-            .collect(),
-        "<i8" => data
-            .chunks_exact(8)
-            .map(|c| i64::from_le_bytes(c.try_into().unwrap()) as f64)
-            .collect(),
-        "|u1" => data.iter().map(|&b| f64::from(b)).collect(),
-        other => panic!("{}: dtype {other}", path.display()),
-    };
-    (shape, values)
-}
-
-fn row(a: &(Vec<usize>, Vec<f64>), t: usize) -> &[f64] {
-    let n: usize = a.0[1..].iter().product();
-    &a.1[t * n..(t + 1) * n]
-}
-
-fn psnr(a: &[f64], b: &[f64]) -> f64 {
-    let mse = a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>() / a.len() as f64;
-    if mse == 0.0 {
-        f64::INFINITY
-    } else {
-        10.0 * (255.0_f64.powi(2) / mse).log10()
-    }
-}
-
-/// Every file under `dir` with its bytes.
-fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
-    fn walk(dir: &Path, acc: &mut BTreeMap<PathBuf, Vec<u8>>) {
-        for e in std::fs::read_dir(dir).unwrap().flatten() {
-            if e.path().is_dir() {
-                walk(&e.path(), acc);
-            } else {
-                acc.insert(e.path(), std::fs::read(e.path()).unwrap());
-            }
-        }
-    }
-    let mut acc = BTreeMap::new();
-    walk(dir, &mut acc);
-    acc
 }
 
 struct Fixture {
@@ -432,14 +337,58 @@ fn augment_takes_a_lerobot_dataset_and_bad_datasets_are_refused() {
         npy(&input.join("front.npy")),
         npy(&written.join("front.npy")),
     );
+    // the originals' frames are LeRobot's own, bit for bit (their videos are copied, not encoded
+    // again); the copy's are encoded anew, so its unreplaced frames are within the codec's loss
     let mut worst = f64::INFINITY;
     for t in 0..60 {
-        worst = worst.min(psnr(row(&frames.0, t), row(&frames.1, t)));
+        assert_eq!(row(&frames.0, t), row(&frames.1, t), "original frame {t}");
+        if !replaced.contains(&t) {
+            worst = worst.min(psnr(row(&frames.0, t), row(&frames.1, 60 + t)));
+        }
     }
-    eprintln!(
-        "originals' frames after ropa's second encoding vs LeRobot's own: worst {worst:.1} dB"
-    );
+    eprintln!("the copy's unreplaced frames vs LeRobot's own: worst {worst:.1} dB");
     assert!(worst >= 30.0, "{worst:.1} dB");
+    // every file of the input but the data parquet and meta/*.json is in the output byte for byte
+    let out_root = f.dir.join("out/lerobot");
+    let written_files = snapshot(&out_root);
+    for (p, bytes) in &before {
+        let rel = p.strip_prefix(&path).unwrap();
+        let rewritten = rel.starts_with("data")
+            || rel == Path::new("meta/info.json")
+            || rel == Path::new("meta/stats.json");
+        if !rewritten {
+            assert!(
+                written_files.get(&out_root.join(rel)) == Some(bytes),
+                "{} is not the input's",
+                rel.display()
+            );
+        }
+    }
+    for new in [
+        "data/chunk-000/file-001.parquet",
+        "videos/observation.images.front/chunk-000/file-001.mp4",
+        "meta/episodes/chunk-000/file-001.parquet",
+    ] {
+        assert!(out_root.join(new).is_file(), "{new}");
+    }
+    // stats.json: the input's aggregated with the copy's, as LeRobot aggregates episodes (a known
+    // answer: the count and mean of all 120 rows)
+    let st: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out_root.join("meta/stats.json")).unwrap())
+            .unwrap();
+    assert_eq!(st["observation.state"]["count"], serde_json::json!([120]));
+    for k in 0..14 {
+        let mean = (0..120).map(|t| row(&so, t)[k]).sum::<f64>() / 120.0;
+        let got = st["observation.state"]["mean"][k].as_f64().unwrap();
+        assert!(
+            (got - mean).abs() <= 1e-6 * (1.0 + mean.abs()),
+            "state mean {k}: {got} vs {mean}"
+        );
+    }
+    assert_eq!(
+        st["observation.images.front"]["count"],
+        serde_json::json!([120])
+    );
     let meta: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(f.dir.join("out/lerobot/meta/ropa_provenance.json")).unwrap(),
     )
@@ -644,5 +593,94 @@ fn mcap_episodes_written_as_lerobot_load_in_lerobot_and_read_back() {
         if root == "rt-image" {
             assert!(vs_source.is_infinite(), "PNG frames are the source's");
         }
+    }
+    // LeRobot's file size limits: at a limit below one episode every episode opens new files, and
+    // LeRobot's loader reads them as one dataset
+    std::fs::create_dir_all(f.dir.join("two")).unwrap();
+    for k in 0..2 {
+        std::fs::copy(
+            f.dir.join("twin/episode_0000.mcap"),
+            f.dir.join(format!("two/episode_000{k}.mcap")),
+        )
+        .unwrap();
+    }
+    let text = std::fs::read_to_string(f.dir.join("twin/task.toml")).unwrap()
+        + "\n[output]\ndata_files_size_in_mb = 0.001\nvideo_files_size_in_mb = 0.001\n";
+    // beside the twin's task: its paths are relative to it
+    std::fs::write(f.dir.join("twin/split.toml"), text).unwrap();
+    run(ropa().current_dir(&f.dir).args([
+        "convert",
+        "--config",
+        "twin/split.toml",
+        "--in",
+        "two",
+        "--to",
+        "lerobot",
+        "--out",
+        "rt-split",
+    ]));
+    for file in [
+        "data/chunk-000/file-000.parquet",
+        "data/chunk-000/file-001.parquet",
+        "videos/observation.images.front/chunk-000/file-000.mp4",
+        "videos/observation.images.front/chunk-000/file-001.mp4",
+    ] {
+        assert!(f.dir.join("rt-split").join(file).is_file(), "{file}");
+    }
+    let dump = f.dump(&f.dir.join("rt-split"), "rt-split-dump");
+    let (state, frames, episodes) = (
+        npy(&dump.join("state.npy")),
+        npy(&dump.join("front.npy")),
+        npy(&dump.join("episode_index.npy")),
+    );
+    assert_eq!(state.0, vec![120, 14]);
+    for t in 0..60 {
+        assert_eq!(row(&state, t), row(&state, 60 + t), "step {t}");
+        assert_eq!(
+            row(&frames, t),
+            row(&frames, 60 + t),
+            "frame {t}: the same frames, the same encoding"
+        );
+        assert_eq!((episodes.1[t], episodes.1[60 + t]), (0.0, 1.0));
+    }
+    let st: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(f.dir.join("rt-split/meta/stats.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        st["observation.images.front"]["count"],
+        serde_json::json!([120])
+    );
+    // at LeRobot's limits both episodes share one file per feature: the second episode's packets
+    // appended to the first's (ffmpeg's concat, no second encoding), read back identically
+    run(ropa().current_dir(&f.dir).args([
+        "convert",
+        "--config",
+        "twin/task.toml",
+        "--in",
+        "two",
+        "--to",
+        "lerobot",
+        "--out",
+        "rt-two",
+    ]));
+    assert!(!f
+        .dir
+        .join("rt-two/videos/observation.images.front/chunk-000/file-001.mp4")
+        .exists());
+    let dump = f.dump(&f.dir.join("rt-two"), "rt-two-dump");
+    let joined = npy(&dump.join("front.npy"));
+    assert_eq!(joined.0[0], 120);
+    for t in 0..60 {
+        assert_eq!(
+            row(&joined, t),
+            row(&joined, 60 + t),
+            "frame {t} of the second episode"
+        );
+        assert_eq!(
+            row(&joined, t),
+            row(&frames, t),
+            "frame {t}: as in its own file"
+        );
     }
 }

@@ -36,6 +36,7 @@ use crate::episode::{
 };
 
 use super::aloha::{ArmOrder, CameraCalibration};
+use super::lerobot_depth::{is_depth_map, tiff_metres, Quantiser};
 
 /// The most episodes a dataset may hold.
 pub const MAX_EPISODES: usize = 1_000_000;
@@ -74,6 +75,9 @@ pub struct Feature {
     pub shape: Vec<usize>,
     #[serde(default)]
     pub names: Option<serde_json::Value>,
+    /// The video's or depth map's description (`video.codec`, `is_depth_map`, `video.depth_min`, …).
+    #[serde(default)]
+    pub info: Option<serde_json::Value>,
 }
 
 impl Feature {
@@ -388,14 +392,8 @@ impl Dataset {
         })
     }
 
-    fn template(&self, template: &str, chunk: i64, file: i64, key: Option<&str>) -> PathBuf {
-        let mut s = template
-            .replace("{chunk_index:03d}", &format!("{chunk:03}"))
-            .replace("{file_index:03d}", &format!("{file:03}"));
-        if let Some(k) = key {
-            s = s.replace("{video_key}", k);
-        }
-        self.root.join(s)
+    pub fn template(&self, template: &str, chunk: i64, file: i64, key: Option<&str>) -> PathBuf {
+        self.root.join(fill_template(template, chunk, file, key))
     }
 
     /// The data parquet file of episode `e`.
@@ -469,7 +467,7 @@ impl Dataset {
     }
 }
 
-fn sorted_dir(dir: &Path) -> Result<Vec<PathBuf>, LerobotError> {
+pub fn sorted_dir(dir: &Path) -> Result<Vec<PathBuf>, LerobotError> {
     let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
         .or_else(|e| fail(dir, "", e.to_string()))?
         .flatten()
@@ -523,6 +521,8 @@ pub struct VideoFrames {
     child: Child,
     width: usize,
     height: usize,
+    /// Bytes per pixel of the decoded frames (3: rgb24; 2: gray12le).
+    bytes: usize,
     left: usize,
     read: usize,
 }
@@ -536,7 +536,21 @@ impl VideoFrames {
         from_s: f64,
         length: usize,
         fps: f64,
+        size: (usize, usize),
+    ) -> Result<Self, LerobotError> {
+        Self::open_as(path, key, from_s, length, fps, size, ("rgb24", 3))
+    }
+
+    /// [`VideoFrames::open`] decoding to another pixel format (`("gray12le", 2)`: a depth video's
+    /// 12-bit codes, little-endian).
+    pub fn open_as(
+        path: &Path,
+        key: &str,
+        from_s: f64,
+        length: usize,
+        fps: f64,
         (height, width): (usize, usize),
+        (pix_fmt, bytes): (&str, usize),
     ) -> Result<Self, LerobotError> {
         if !path.is_file() {
             return fail(path, key, "missing video file");
@@ -558,7 +572,7 @@ impl VideoFrames {
                 "-f",
                 "rawvideo",
                 "-pix_fmt",
-                "rgb24",
+                pix_fmt,
                 "-",
             ])
             .stdin(Stdio::null())
@@ -578,6 +592,7 @@ impl VideoFrames {
             child,
             width,
             height,
+            bytes,
             left: length,
             read: 0,
         })
@@ -585,10 +600,26 @@ impl VideoFrames {
 
     /// The next frame; an error when the video ends early or is not of the feature's size.
     pub fn next_frame(&mut self) -> Result<RgbImage, LerobotError> {
+        let buf = self.next_raw()?;
+        RgbImage::from_raw(self.width as u32, self.height as u32, buf)
+            .map_or_else(|| fail(&self.path, &self.key, "frame size"), Ok)
+    }
+
+    /// The next depth frame in metres, from its 12-bit codes.
+    pub fn next_depth(&mut self, q: &Quantiser) -> Result<Vec<f32>, LerobotError> {
+        let buf = self.next_raw()?;
+        Ok(buf
+            .chunks_exact(2)
+            .map(|b| q.metres(u16::from_le_bytes([b[0], b[1]])))
+            .collect())
+    }
+
+    /// The next frame's bytes.
+    fn next_raw(&mut self) -> Result<Vec<u8>, LerobotError> {
         if self.left == 0 {
             return fail(&self.path, &self.key, "read past the episode's frames");
         }
-        let mut buf = vec![0u8; self.width * self.height * 3];
+        let mut buf = vec![0u8; self.width * self.height * self.bytes];
         let out = self
             .child
             .stdout
@@ -621,8 +652,7 @@ impl VideoFrames {
         if self.left == 0 {
             let _ = self.child.wait();
         }
-        RgbImage::from_raw(self.width as u32, self.height as u32, buf)
-            .map_or_else(|| fail(&self.path, &self.key, "frame size"), Ok)
+        Ok(buf)
     }
 }
 
@@ -830,6 +860,35 @@ fn pick(v: &[f64], map: &(Vec<usize>, usize)) -> (Vec<f64>, f64) {
     (map.0.iter().map(|&i| v[i]).collect(), v[map.1])
 }
 
+/// A path template of `meta/info.json` (`data_path`, `video_path`) filled in: relative to the root.
+pub fn fill_template(template: &str, chunk: i64, file: i64, key: Option<&str>) -> String {
+    let mut s = template
+        .replace("{chunk_index:03d}", &format!("{chunk:03}"))
+        .replace("{file_index:03d}", &format!("{file:03}"));
+    if let Some(k) = key {
+        s = s.replace("{video_key}", k);
+    }
+    s
+}
+
+/// The depth feature of camera feature `key` (LeRobot's convention: `<key>_depth`, flagged
+/// `is_depth_map`).
+pub fn depth_key(ds: &Dataset, key: &str) -> Option<String> {
+    let k = format!("{key}_depth");
+    ds.info
+        .features
+        .get(&k)
+        .filter(|f| f.is_visual() && is_depth_map(f.info.as_ref()))
+        .map(|_| k)
+}
+
+/// Where a camera's depth comes from.
+enum DepthSource {
+    Video(VideoFrames, Quantiser),
+    /// TIFF frames in the rows, in the feature's `depth_unit`.
+    Image(String, Option<String>),
+}
+
 /// Reads episode `e` step by step as ropa's steps (see [`episode_layout`]).
 pub struct EpisodeSteps<'a> {
     ds: &'a Dataset,
@@ -840,6 +899,7 @@ pub struct EpisodeSteps<'a> {
     effort: Option<(String, usize, ValueMap)>,
     velocity: Option<(String, usize, ValueMap)>,
     videos: Vec<Option<VideoFrames>>,
+    depths: Vec<Option<DepthSource>>,
     keys: Vec<String>,
     t: usize,
 }
@@ -886,6 +946,50 @@ impl<'a> EpisodeSteps<'a> {
                 videos.push(None);
             }
         }
+        let info_path = ds.root.join("meta/info.json");
+        let mut depths = Vec::with_capacity(keys.len());
+        for key in keys {
+            let Some(dk) = depth_key(ds, key) else {
+                depths.push(None);
+                continue;
+            };
+            let f = &ds.info.features[&dk];
+            if f.shape.get(2) != Some(&1) {
+                return fail(
+                    &info_path,
+                    &format!("features.{dk}.shape"),
+                    format!("{:?}: a depth map is (height, width, 1)", f.shape),
+                );
+            }
+            if f.dtype == "video" {
+                let q = Quantiser::from_info(f.info.as_ref());
+                q.check()
+                    .or_else(|e| fail(&info_path, &format!("features.{dk}.info"), e))?;
+                let path = ds.video_file(e, &dk).map_or_else(
+                    || fail(&ds.root.join("meta/episodes"), &dk, "no video span"),
+                    Ok,
+                )?;
+                let span = &e.videos[&dk];
+                let frames = VideoFrames::open_as(
+                    &path,
+                    &dk,
+                    span.from_s,
+                    e.length,
+                    ds.info.fps,
+                    (f.shape[0], f.shape[1]),
+                    ("gray12le", 2),
+                )?;
+                depths.push(Some(DepthSource::Video(frames, q)));
+            } else {
+                let unit = f
+                    .info
+                    .as_ref()
+                    .and_then(|i| i.get("depth_unit"))
+                    .and_then(|u| u.as_str())
+                    .map(str::to_string);
+                depths.push(Some(DepthSource::Image(dk, unit)));
+            }
+        }
         Ok(EpisodeSteps {
             ds,
             rows,
@@ -895,6 +999,7 @@ impl<'a> EpisodeSteps<'a> {
             effort: feature("observation.effort")?,
             velocity: feature("observation.velocity")?,
             videos,
+            depths,
             keys: keys.to_vec(),
             t: 0,
         })
@@ -969,11 +1074,29 @@ impl<'a> EpisodeSteps<'a> {
                     ),
                 );
             }
+            let metres = match &mut self.depths[c] {
+                None => vec![f32::NAN; (cam.width * cam.height) as usize],
+                Some(DepthSource::Video(v, q)) => v.next_depth(q)?,
+                Some(DepthSource::Image(dk, unit)) => {
+                    let bytes = image_bytes(p, row, dk)?;
+                    tiff_metres(p, dk, bytes, unit.as_deref(), (cam.width, cam.height))?
+                }
+            };
+            if metres.len() != (cam.width * cam.height) as usize {
+                return fail(
+                    p,
+                    key,
+                    format!(
+                        "frame {t}: the depth map is not {}×{}",
+                        cam.width, cam.height
+                    ),
+                );
+            }
             frames.push(CameraFrame {
                 depth: DepthImage {
                     width: cam.width,
                     height: cam.height,
-                    metres: vec![f32::NAN; (cam.width * cam.height) as usize],
+                    metres,
                 },
                 rgb,
             });

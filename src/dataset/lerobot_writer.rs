@@ -1,5 +1,5 @@
 //! LeRobot v3.0 datasets written (`ropa convert --to lerobot`), in the layout `lerobot` 0.4 writes:
-//! one data parquet file (`data/chunk-000/file-000.parquet`, one row group per episode, snappy; the
+//! data parquet files (`data/chunk-000/file-000.parquet`, one row group per episode, snappy; the
 //! vectors as float32 lists, `timestamp` float32, `frame_index` / `episode_index` / `index` /
 //! `task_index` int64), per camera one AV1 video of all the episodes in order
 //! (`videos/observation.images.<cam>/chunk-000/file-000.mp4`: Debian's ffmpeg with libsvtav1 at
@@ -8,8 +8,10 @@
 //! video indices, from/to timestamps, the vectors' per-episode stats), `meta/tasks.parquet` (the task
 //! as the pandas index, with the `pandas` metadata LeRobot's loader reads it by), `meta/stats.json`
 //! (min, max, mean, std, count, q01…q99 per feature; the frames per channel in [0, 1]) and
-//! `meta/info.json`. Size limits of LeRobot's writer (100 MB data files, 200 MB videos) are not
-//! split on: one file of each.
+//! `meta/info.json`. A data or video file that has reached LeRobot's size limit (100 MB / 200 MB,
+//! or `[output] data_files_size_in_mb` / `video_files_size_in_mb`) is closed after its episode and
+//! the next episode starts `file-001`, …; after `file-999` the next chunk, as LeRobot does. The
+//! frames' stats are LeRobot's: per episode on its sampled frames, per channel, aggregated.
 
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -25,7 +27,8 @@ use parquet::file::writer::SerializedFileWriter;
 use parquet::schema::types::{Type, TypePtr};
 
 use super::lerobot::LerobotError;
-use crate::episode::RgbImage;
+use super::lerobot_depth::{tiff_bytes, Quantiser};
+use crate::episode::{CameraFrame, RgbImage};
 
 fn fail<T>(path: &Path, field: &str, what: impl Into<String>) -> Result<T, LerobotError> {
     Err(LerobotError {
@@ -60,6 +63,22 @@ fn list_of(name: &str, element: PhysicalType, logical: Option<LogicalType>) -> B
     ))
 }
 
+/// A required LIST of `element`.
+fn wrap_list(name: &str, element: TypePtr) -> Built {
+    let list = Type::group_type_builder("list")
+        .with_repetition(Repetition::REPEATED)
+        .with_fields(vec![element])
+        .build()?;
+    Ok(Arc::new(
+        Type::group_type_builder(name)
+            .with_repetition(Repetition::REQUIRED)
+            .with_logical_type(Some(LogicalType::List))
+            .with_converted_type(ConvertedType::LIST)
+            .with_fields(vec![Arc::new(list)])
+            .build()?,
+    ))
+}
+
 fn scalar(name: &str, t: PhysicalType, logical: Option<LogicalType>) -> Built {
     Ok(Arc::new(
         Type::primitive_type_builder(name, t)
@@ -81,6 +100,8 @@ enum Values {
     Long(Vec<i64>),
     Str(Vec<String>),
     Image(Vec<Vec<u8>>),
+    /// Per row per-channel values as LeRobot's (C, 1, 1) image stats: a list of lists of lists.
+    Channels(Vec<Vec<f64>>),
 }
 
 fn schema_of(columns: &[(String, &Values)]) -> Built {
@@ -92,6 +113,11 @@ fn schema_of(columns: &[(String, &Values)]) -> Built {
             Values::Longs(_) => list_of(name, PhysicalType::INT64, None),
             Values::Strings(_) => {
                 list_of(name, PhysicalType::BYTE_ARRAY, Some(LogicalType::String))
+            }
+            Values::Channels(_) => {
+                let inner = list_of("element", PhysicalType::DOUBLE, None)?;
+                let middle = wrap_list("element", inner)?;
+                wrap_list(name, middle)
             }
             Values::Float(_) => scalar(name, PhysicalType::FLOAT, None),
             Values::Double(_) => scalar(name, PhysicalType::DOUBLE, None),
@@ -208,6 +234,20 @@ impl Table {
                             .write_batch(&flat, Some(&d), Some(&r))
                             .map(|_| ())
                     }
+                    Values::Channels(rows) => {
+                        // (C, 1, 1): a new outer element per channel
+                        let (mut d, mut r) = (Vec::new(), Vec::new());
+                        for row in rows {
+                            for k in 0..row.len() {
+                                d.push(3);
+                                r.push(i16::from(k > 0));
+                            }
+                        }
+                        let flat: Vec<f64> = rows.iter().flatten().copied().collect();
+                        col.typed::<DoubleType>()
+                            .write_batch(&flat, Some(&d), Some(&r))
+                            .map(|_| ())
+                    }
                     Values::Float(v) => col
                         .typed::<FloatType>()
                         .write_batch(v, None, None)
@@ -303,6 +343,204 @@ pub fn stats(rows: &[Vec<f64>]) -> Stats {
     s
 }
 
+/// The names of the stats, in LeRobot's order.
+pub const STAT_NAMES: [&str; 10] = [
+    "min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99",
+];
+
+impl Stats {
+    /// Stat `name`'s values (`count` as numbers).
+    pub fn get(&self, name: &str) -> Option<Vec<f64>> {
+        Some(match name {
+            "min" => self.min.clone(),
+            "max" => self.max.clone(),
+            "mean" => self.mean.clone(),
+            "std" => self.std.clone(),
+            "count" => self.count.iter().map(|&c| c as f64).collect(),
+            "q01" => self.q01.clone(),
+            "q10" => self.q10.clone(),
+            "q50" => self.q50.clone(),
+            "q90" => self.q90.clone(),
+            "q99" => self.q99.clone(),
+            _ => return None,
+        })
+    }
+
+    /// Sets stat `name` (`count` from numbers).
+    pub fn set(&mut self, name: &str, v: Vec<f64>) {
+        match name {
+            "min" => self.min = v,
+            "max" => self.max = v,
+            "mean" => self.mean = v,
+            "std" => self.std = v,
+            "count" => self.count = v.iter().map(|&c| c.max(0.0).round() as u64).collect(),
+            "q01" => self.q01 = v,
+            "q10" => self.q10 = v,
+            "q50" => self.q50 = v,
+            "q90" => self.q90 = v,
+            "q99" => self.q99 = v,
+            _ => {}
+        }
+    }
+}
+
+/// Stats of several parts combined as LeRobot's `aggregate_feature_stats` combines episodes: min of
+/// the minima, max of the maxima, the count-weighted mean, the pooled variance (each part's variance
+/// plus its mean's squared distance from the total mean, weighted by count), the count-weighted
+/// mean of each quantile. `None` without parts or with parts of different widths.
+pub fn aggregate(parts: &[&Stats]) -> Option<Stats> {
+    let first = parts.first()?;
+    let width = first.mean.len();
+    if parts
+        .iter()
+        .any(|p| p.mean.len() != width || p.count.is_empty())
+    {
+        return None;
+    }
+    let counts: Vec<f64> = parts.iter().map(|p| p.count[0] as f64).collect();
+    let total: f64 = counts.iter().sum();
+    if total <= 0.0 {
+        return None;
+    }
+    let weighted = |f: &dyn Fn(&Stats) -> &Vec<f64>| -> Option<Vec<f64>> {
+        (0..width)
+            .map(|k| {
+                parts
+                    .iter()
+                    .zip(&counts)
+                    .map(|(p, c)| f(p).get(k).map(|x| x * c))
+                    .sum::<Option<f64>>()
+                    .map(|s| s / total)
+            })
+            .collect()
+    };
+    let mean = weighted(&|p| &p.mean)?;
+    let var: Vec<f64> = (0..width)
+        .map(|k| {
+            parts
+                .iter()
+                .zip(&counts)
+                .map(|(p, c)| (p.std[k].powi(2) + (p.mean[k] - mean[k]).powi(2)) * c)
+                .sum::<f64>()
+                / total
+        })
+        .collect();
+    let fold = |f: &dyn Fn(&Stats) -> &Vec<f64>, pick: fn(f64, f64) -> f64| -> Option<Vec<f64>> {
+        (0..width)
+            .map(|k| {
+                parts
+                    .iter()
+                    .map(|p| f(p).get(k).copied())
+                    .try_fold(f64::NAN, |acc, x| {
+                        x.map(|x| if acc.is_nan() { x } else { pick(acc, x) })
+                    })
+            })
+            .collect()
+    };
+    Some(Stats {
+        min: fold(&|p| &p.min, f64::min)?,
+        max: fold(&|p| &p.max, f64::max)?,
+        mean,
+        std: var.iter().map(|v| v.max(0.0).sqrt()).collect(),
+        count: vec![total.round() as u64],
+        q01: weighted(&|p| &p.q01)?,
+        q10: weighted(&|p| &p.q10)?,
+        q50: weighted(&|p| &p.q50)?,
+        q90: weighted(&|p| &p.q90)?,
+        q99: weighted(&|p| &p.q99)?,
+    })
+}
+
+/// The frames of an episode of `n` frames that LeRobot's image stats use
+/// (`compute_stats.sample_indices`: `n^0.75` of them, at least 100 (all of a shorter episode), at
+/// most 10 000, evenly spread, rounded half to even like numpy).
+pub fn sample_indices(n: usize) -> Vec<usize> {
+    if n == 0 {
+        return Vec::new();
+    }
+    let min = 100.min(n);
+    let num = min.max(((n as f64).powf(0.75) as usize).min(10_000));
+    if num == 1 {
+        return vec![0];
+    }
+    (0..num)
+        .map(|i| (i as f64 * (n - 1) as f64 / (num - 1) as f64).round_ties_even() as usize)
+        .collect()
+}
+
+/// Per-channel stats in [0, 1] of sampled frames, each downsampled as LeRobot's
+/// `auto_downsample_height_width` does (a frame of 300 px or more on its longer side is strided by
+/// `longer / 150`); `count` is the number of frames, as LeRobot counts it.
+#[derive(Debug, Clone, Default)]
+pub struct ImageStatsBuilder {
+    values: Vec<Vec<f32>>,
+    frames: u64,
+}
+
+/// LeRobot's stride for a frame's stats (`auto_downsample_height_width`).
+fn stats_stride(w: u32, h: u32) -> usize {
+    let s = if w.max(h) < 300 {
+        1
+    } else if w > h {
+        (w / 150).max(1)
+    } else {
+        (h / 150).max(1)
+    };
+    s as usize
+}
+
+impl ImageStatsBuilder {
+    pub fn add(&mut self, img: &RgbImage) {
+        let (w, h) = img.dimensions();
+        let step = stats_stride(w, h);
+        self.values.resize(3, Vec::new());
+        for y in (0..h).step_by(step) {
+            for x in (0..w).step_by(step) {
+                let p = img.get_pixel(x, y).0;
+                for (v, x) in self.values.iter_mut().zip(p) {
+                    v.push(f32::from(x) / 255.0);
+                }
+            }
+        }
+        self.frames += 1;
+    }
+
+    /// A depth map (one channel, in metres: LeRobot does not scale depth).
+    pub fn add_depth(&mut self, metres: &[f32], (w, h): (u32, u32)) {
+        let step = stats_stride(w, h);
+        self.values.resize(1, Vec::new());
+        for y in (0..h as usize).step_by(step) {
+            for x in (0..w as usize).step_by(step) {
+                if let Some(&d) = metres.get(y * w as usize + x) {
+                    self.values[0].push(d);
+                }
+            }
+        }
+        self.frames += 1;
+    }
+
+    /// The stats (`None` before any frame).
+    pub fn finish(self) -> Option<Stats> {
+        if self.frames == 0 {
+            return None;
+        }
+        let mut out = Stats::default();
+        for ch in self.values {
+            let col: Vec<Vec<f64>> = ch.into_iter().map(|v| vec![f64::from(v)]).collect();
+            let s = stats(&col);
+            for name in STAT_NAMES {
+                if name != "count" {
+                    let mut v = out.get(name).unwrap_or_default();
+                    v.extend(s.get(name).unwrap_or_default());
+                    out.set(name, v);
+                }
+            }
+        }
+        out.count = vec![self.frames];
+        Some(out)
+    }
+}
+
 /// How the dataset is laid out.
 #[derive(Debug, Clone)]
 pub struct WriteOptions {
@@ -316,32 +554,364 @@ pub struct WriteOptions {
     pub effort: bool,
     /// Add the per-frame column `ropa.replaced` (0/1).
     pub provenance_column: bool,
+    /// Write each camera's depth as `observation.images.<cam>_depth`, as LeRobot ≥ 0.6 does (12-bit
+    /// log-quantised HEVC, or TIFF in image mode). LeRobot 0.4 cannot load such a dataset.
+    pub depth: bool,
     /// The AV1 encoder's constant rate factor (LeRobot's default: 30; lower is better and larger).
     pub crf: u8,
+    /// A data file is closed once it holds this many MB (LeRobot's default: 100).
+    pub data_file_mb: f64,
+    /// A video file is closed once it holds this many MB (LeRobot's default: 200).
+    pub video_file_mb: f64,
 }
 
-/// Where camera `name`'s encoder logs (inside the dataset being built; removed when it succeeds).
-fn log_path(root: &Path, name: &str) -> PathBuf {
-    root.join(format!(".ffmpeg-{name}.log"))
+/// LeRobot's `chunks_size`: files per chunk folder.
+pub const CHUNKS_SIZE: i64 = 1000;
+
+/// The (chunk, file) after `(c, f)`.
+pub fn next_file((c, f): (i64, i64)) -> (i64, i64) {
+    if f + 1 >= CHUNKS_SIZE {
+        (c + 1, 0)
+    } else {
+        (c, f + 1)
+    }
 }
 
-/// The encoder's last error lines.
-fn log_tail(root: &Path, name: &str) -> String {
-    let text = std::fs::read_to_string(log_path(root, name)).unwrap_or_default();
-    let errors: Vec<&str> = text
-        .lines()
-        .filter(|l| !l.starts_with("Svt[info]"))
-        .collect();
-    errors[errors.len().saturating_sub(4)..].join("; ")
+/// `chunk-XXX/file-XXX` with the extension.
+pub fn chunk_file((c, f): (i64, i64), ext: &str) -> String {
+    format!("chunk-{c:03}/file-{f:03}.{ext}")
 }
 
-/// One camera's encoder: raw RGB into ffmpeg's stdin.
-struct Encoder {
+/// One video file being encoded: raw RGB frames into ffmpeg's stdin, at LeRobot's defaults
+/// (libsvtav1, yuv420p, a keyframe every 2 frames, preset 12) and the given rate factor. The
+/// encoder's log is a file beside the video (never a pipe that could block it), removed once the
+/// video is finished.
+pub struct VideoEncoder {
     key: String,
     path: PathBuf,
+    log: PathBuf,
     child: Child,
-    width: u32,
-    height: u32,
+}
+
+impl VideoEncoder {
+    pub fn spawn(
+        path: &Path,
+        key: &str,
+        size: (u32, u32),
+        fps: f64,
+        crf: u8,
+    ) -> Result<Self, LerobotError> {
+        Self::spawn_as(path, key, size, fps, crf, false)
+    }
+
+    /// A depth video: 12-bit `gray12le` codes (see [`super::lerobot_depth`]), libx265 lossless.
+    pub fn spawn_depth(
+        path: &Path,
+        key: &str,
+        size: (u32, u32),
+        fps: f64,
+    ) -> Result<Self, LerobotError> {
+        Self::spawn_as(path, key, size, fps, 0, true)
+    }
+
+    fn spawn_as(
+        path: &Path,
+        key: &str,
+        (w, h): (u32, u32),
+        fps: f64,
+        crf: u8,
+        depth: bool,
+    ) -> Result<Self, LerobotError> {
+        if !depth && (w < 64 || h < 64) {
+            return fail(
+                path,
+                key,
+                format!("{w}x{h} frames: the AV1 encoder (libsvtav1) needs at least 64x64 (write image mode instead)"),
+            );
+        }
+        if let Some(p) = path.parent() {
+            std::fs::create_dir_all(p).or_else(|e| fail(p, "", e.to_string()))?;
+        }
+        let log = path.with_file_name(format!(
+            ".{}.ffmpeg.log",
+            path.file_name().unwrap_or_default().to_string_lossy()
+        ));
+        let crf = crf.to_string();
+        let (input, codec): (&str, Vec<&str>) = if depth {
+            // LeRobot ≥ 0.6's depth streams: 12-bit codes, HEVC lossless on them
+            (
+                "gray12le",
+                vec![
+                    "-c:v",
+                    "libx265",
+                    "-pix_fmt",
+                    "gray12le",
+                    "-g",
+                    "2",
+                    "-x265-params",
+                    "lossless=1:log-level=error",
+                ],
+            )
+        } else {
+            (
+                "rgb24",
+                vec![
+                    "-c:v",
+                    "libsvtav1",
+                    "-pix_fmt",
+                    "yuv420p",
+                    "-g",
+                    "2",
+                    "-crf",
+                    &crf,
+                    "-preset",
+                    "12",
+                ],
+            )
+        };
+        let child = Command::new("ffmpeg")
+            .args([
+                "-v", "error", "-nostdin", "-y", "-f", "rawvideo", "-pix_fmt", input,
+            ])
+            .args([
+                "-s",
+                &format!("{w}x{h}"),
+                "-r",
+                &format!("{fps}"),
+                "-i",
+                "-",
+            ])
+            .args(&codec)
+            .arg(path)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::null())
+            .stderr(
+                std::fs::File::create(&log)
+                    .map(Stdio::from)
+                    .or_else(|e| fail(&log, "", e.to_string()))?,
+            )
+            .spawn()
+            .or_else(|e| {
+                fail(
+                    path,
+                    key,
+                    format!("cannot run ffmpeg (Debian's ffmpeg package): {e}"),
+                )
+            })?;
+        Ok(VideoEncoder {
+            key: key.to_string(),
+            path: path.to_path_buf(),
+            log,
+            child,
+        })
+    }
+
+    /// The encoder's last error lines.
+    fn log_tail(&self) -> String {
+        let text = std::fs::read_to_string(&self.log).unwrap_or_default();
+        let errors: Vec<&str> = text
+            .lines()
+            .filter(|l| !l.starts_with("Svt[info]") && !l.starts_with("x265 [info]"))
+            .collect();
+        errors[errors.len().saturating_sub(4)..].join("; ")
+    }
+
+    pub fn push(&mut self, img: &RgbImage) -> Result<(), LerobotError> {
+        self.push_bytes(img.as_raw())
+    }
+
+    /// A depth frame in metres, quantised.
+    pub fn push_depth(&mut self, metres: &[f32], q: &Quantiser) -> Result<(), LerobotError> {
+        let bytes: Vec<u8> = metres
+            .iter()
+            .flat_map(|&d| q.code(d).to_le_bytes())
+            .collect();
+        self.push_bytes(&bytes)
+    }
+
+    fn push_bytes(&mut self, bytes: &[u8]) -> Result<(), LerobotError> {
+        let Some(stdin) = self.child.stdin.as_mut() else {
+            return fail(&self.path, &self.key, "ffmpeg closed its input");
+        };
+        if let Err(err) = stdin.write_all(bytes) {
+            let _ = self.child.wait();
+            return fail(
+                &self.path,
+                &self.key,
+                format!("ffmpeg: {err}: {}", self.log_tail()),
+            );
+        }
+        Ok(())
+    }
+
+    /// The bytes written to the file so far.
+    pub fn size(&self) -> u64 {
+        std::fs::metadata(&self.path).map_or(0, |m| m.len())
+    }
+
+    pub fn finish(mut self) -> Result<(), LerobotError> {
+        drop(self.child.stdin.take());
+        let status = self
+            .child
+            .wait()
+            .or_else(|err| fail(&self.path, &self.key, err.to_string()))?;
+        if !status.success() {
+            return fail(
+                &self.path,
+                &self.key,
+                format!("ffmpeg: {}", self.log_tail()),
+            );
+        }
+        let _ = std::fs::remove_file(&self.log);
+        Ok(())
+    }
+}
+
+/// One feature's video files, filled episode by episode as LeRobot's writer fills them: each
+/// episode is encoded on its own, then appended to the current file by ffmpeg's concat demuxer
+/// (packets copied, not encoded again), or it starts the next file when the current one and the
+/// episode together would reach the size limit.
+pub struct VideoFiles {
+    key: String,
+    /// A depth stream (12-bit codes), else RGB.
+    depth: bool,
+    size: (u32, u32),
+    fps: f64,
+    crf: u8,
+    limit_bytes: f64,
+    path_of: Box<dyn Fn((i64, i64)) -> PathBuf>,
+    file: (i64, i64),
+    /// Seconds in the current file (`None` before the first episode).
+    current_s: Option<f64>,
+    episode: Option<(VideoEncoder, PathBuf)>,
+}
+
+impl VideoFiles {
+    /// Files from `first` on, at the paths `path_of` gives; RGB (`depth` false) or depth.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        key: &str,
+        depth: bool,
+        size: (u32, u32),
+        fps: f64,
+        crf: u8,
+        limit_mb: f64,
+        first: (i64, i64),
+        path_of: Box<dyn Fn((i64, i64)) -> PathBuf>,
+    ) -> Self {
+        VideoFiles {
+            key: key.to_string(),
+            depth,
+            size,
+            fps,
+            crf,
+            limit_bytes: limit_mb * 1e6,
+            path_of,
+            file: first,
+            current_s: None,
+            episode: None,
+        }
+    }
+
+    /// Starts an episode.
+    pub fn begin(&mut self) -> Result<(), LerobotError> {
+        let target = (self.path_of)(self.file);
+        let tmp = target.with_file_name(format!(".episode-{}.mp4", std::process::id()));
+        let e = if self.depth {
+            VideoEncoder::spawn_depth(&tmp, &self.key, self.size, self.fps)?
+        } else {
+            VideoEncoder::spawn(&tmp, &self.key, self.size, self.fps, self.crf)?
+        };
+        self.episode = Some((e, tmp));
+        Ok(())
+    }
+
+    pub fn push(&mut self, img: &RgbImage) -> Result<(), LerobotError> {
+        match self.episode.as_mut() {
+            Some((e, _)) => e.push(img),
+            None => fail(&(self.path_of)(self.file), &self.key, "no episode begun"),
+        }
+    }
+
+    pub fn push_depth(&mut self, metres: &[f32], q: &Quantiser) -> Result<(), LerobotError> {
+        match self.episode.as_mut() {
+            Some((e, _)) => e.push_depth(metres, q),
+            None => fail(&(self.path_of)(self.file), &self.key, "no episode begun"),
+        }
+    }
+
+    /// Ends the episode of `frames` frames: its file and its first second in it.
+    pub fn end(&mut self, frames: usize) -> Result<((i64, i64), f64), LerobotError> {
+        let Some((e, tmp)) = self.episode.take() else {
+            return fail(&(self.path_of)(self.file), &self.key, "no episode begun");
+        };
+        e.finish()?;
+        let size = |p: &Path| std::fs::metadata(p).map_or(0, |m| m.len()) as f64;
+        let from = match self.current_s {
+            Some(s) if size(&(self.path_of)(self.file)) + size(&tmp) < self.limit_bytes => {
+                concat(&(self.path_of)(self.file), &tmp, &self.key)?;
+                s
+            }
+            current => {
+                if current.is_some() {
+                    self.file = next_file(self.file);
+                }
+                let target = (self.path_of)(self.file);
+                if let Some(p) = target.parent() {
+                    std::fs::create_dir_all(p).or_else(|e| fail(p, "", e.to_string()))?;
+                }
+                std::fs::rename(&tmp, &target)
+                    .or_else(|e| fail(&target, &self.key, e.to_string()))?;
+                0.0
+            }
+        };
+        self.current_s = Some(from + frames as f64 / self.fps);
+        Ok((self.file, from))
+    }
+}
+
+/// Appends the video `episode` to `target` (ffmpeg's concat demuxer, packets copied), and removes
+/// `episode`; both lie in the same folder.
+fn concat(target: &Path, episode: &Path, key: &str) -> Result<(), LerobotError> {
+    let list = target.with_file_name(format!(".concat-{}.txt", std::process::id()));
+    let joined = target.with_file_name(format!(".concat-{}.mp4", std::process::id()));
+    let quote = |p: &Path| {
+        format!(
+            "file '{}'\n",
+            // names, not paths: the list's entries are relative to the list, which lies beside them
+            p.file_name()
+                .unwrap_or_default()
+                .to_string_lossy()
+                .replace('\'', "'\\''")
+        )
+    };
+    std::fs::write(&list, quote(target) + &quote(episode))
+        .or_else(|e| fail(&list, "", e.to_string()))?;
+    let out = Command::new("ffmpeg")
+        .args([
+            "-v", "error", "-nostdin", "-y", "-f", "concat", "-safe", "0", "-i",
+        ])
+        .arg(&list)
+        .args(["-c", "copy", "-movflags", "+faststart"])
+        .arg(&joined)
+        .stdin(Stdio::null())
+        .output()
+        .or_else(|e| fail(target, key, format!("cannot run ffmpeg: {e}")))?;
+    let _ = std::fs::remove_file(&list);
+    if !out.status.success() {
+        let _ = std::fs::remove_file(&joined);
+        return fail(
+            target,
+            key,
+            format!(
+                "ffmpeg concat: {}",
+                String::from_utf8_lossy(&out.stderr).trim()
+            ),
+        );
+    }
+    std::fs::rename(&joined, target).or_else(|e| fail(target, key, e.to_string()))?;
+    let _ = std::fs::remove_file(episode);
+    Ok(())
 }
 
 /// Streams episodes into a new dataset at `root` (which must not exist).
@@ -350,24 +920,14 @@ pub struct DatasetWriter {
     options: WriteOptions,
     cameras: Vec<(String, u32, u32)>,
     data: Option<Table>,
-    encoders: Vec<Encoder>,
+    data_file: (i64, i64),
+    videos: Vec<VideoFiles>,
     frames: i64,
     episodes: Vec<EpisodeRow>,
     tasks: BTreeMap<String, i64>,
     all_state: Vec<Vec<f64>>,
     all_action: Vec<Vec<f64>>,
     all_effort: Vec<Vec<f64>>,
-    image_sums: Vec<ImageStats>,
-}
-
-#[derive(Debug, Clone, Default)]
-struct ImageStats {
-    min: [f64; 3],
-    max: [f64; 3],
-    sum: [f64; 3],
-    sum2: [f64; 3],
-    n: f64,
-    frames: u64,
 }
 
 struct EpisodeRow {
@@ -375,9 +935,13 @@ struct EpisodeRow {
     task: String,
     length: i64,
     from: i64,
-    video_from_s: f64,
+    data_file: (i64, i64),
+    /// Per camera: its file and the episode's first second in it.
+    videos: Vec<((i64, i64), f64)>,
     state: Stats,
     action: Stats,
+    images: Vec<Stats>,
+    depths: Vec<Stats>,
 }
 
 impl DatasetWriter {
@@ -391,85 +955,53 @@ impl DatasetWriter {
             return fail(root, "", "exists (refusing to write into it)");
         }
         std::fs::create_dir_all(root.join("meta")).or_else(|e| fail(root, "", e.to_string()))?;
-        let mut encoders = Vec::new();
+        let mut videos = Vec::new();
         if options.video {
             for (name, w, h) in &cameras {
+                let key = format!("observation.images.{name}");
                 if *w < 64 || *h < 64 {
                     return fail(
                         root,
-                        &format!("observation.images.{name}"),
+                        &key,
                         format!("{w}x{h} frames: the AV1 encoder (libsvtav1) needs at least 64x64 (write image mode instead)"),
                     );
                 }
-                let key = format!("observation.images.{name}");
-                let path = root.join(format!("videos/{key}/chunk-000/file-000.mp4"));
-                if let Some(p) = path.parent() {
-                    std::fs::create_dir_all(p).or_else(|e| fail(p, "", e.to_string()))?;
+                let dir = root.join("videos").join(&key);
+                videos.push(VideoFiles::new(
+                    &key,
+                    false,
+                    (*w, *h),
+                    options.fps,
+                    options.crf,
+                    options.video_file_mb,
+                    (0, 0),
+                    Box::new(move |f| dir.join(chunk_file(f, "mp4"))),
+                ));
+            }
+            if options.depth {
+                for (name, w, h) in &cameras {
+                    let key = format!("observation.images.{name}_depth");
+                    let dir = root.join("videos").join(&key);
+                    videos.push(VideoFiles::new(
+                        &key,
+                        true,
+                        (*w, *h),
+                        options.fps,
+                        0,
+                        options.video_file_mb,
+                        (0, 0),
+                        Box::new(move |f| dir.join(chunk_file(f, "mp4"))),
+                    ));
                 }
-                let child = Command::new("ffmpeg")
-                    .args([
-                        "-v", "error", "-nostdin", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24",
-                    ])
-                    .args([
-                        "-s",
-                        &format!("{w}x{h}"),
-                        "-r",
-                        &format!("{}", options.fps),
-                        "-i",
-                        "-",
-                    ])
-                    .args([
-                        "-c:v",
-                        "libsvtav1",
-                        "-pix_fmt",
-                        "yuv420p",
-                        "-g",
-                        "2",
-                        "-crf",
-                        &options.crf.to_string(),
-                        "-preset",
-                        "12",
-                    ])
-                    .arg(&path)
-                    .stdin(Stdio::piped())
-                    .stdout(Stdio::null())
-                    // a file, not a pipe: the encoder's own log must never block it
-                    .stderr(
-                        std::fs::File::create(log_path(root, name))
-                            .map(Stdio::from)
-                            .or_else(|e| fail(root, "", e.to_string()))?,
-                    )
-                    .spawn()
-                    .or_else(|e| {
-                        fail(
-                            &path,
-                            &key,
-                            format!("cannot run ffmpeg (Debian's ffmpeg package): {e}"),
-                        )
-                    })?;
-                encoders.push(Encoder {
-                    key,
-                    path,
-                    child,
-                    width: *w,
-                    height: *h,
-                });
             }
         }
         Ok(DatasetWriter {
             root: root.to_path_buf(),
-            image_sums: vec![
-                ImageStats {
-                    min: [f64::INFINITY; 3],
-                    max: [f64::NEG_INFINITY; 3],
-                    ..Default::default()
-                };
-                cameras.len()
-            ],
             cameras,
             options,
             data: None,
-            encoders,
+            data_file: (0, 0),
+            videos,
             frames: 0,
             episodes: Vec::new(),
             tasks: BTreeMap::new(),
@@ -485,19 +1017,41 @@ impl DatasetWriter {
         &mut self,
         task: &str,
         rows: &[(Vec<f64>, Vec<f64>, Vec<f64>)],
-        frames: &mut dyn FnMut(usize) -> Result<Vec<RgbImage>, String>,
+        frames: &mut dyn FnMut(usize) -> Result<Vec<CameraFrame>, String>,
         replaced: &[bool],
     ) -> Result<(), LerobotError> {
         let n = rows.len();
         let index = self.episodes.len() as i64;
         let next = self.tasks.len() as i64;
         let task_index = *self.tasks.entry(task.to_string()).or_insert(next);
-        let data_path = self.root.join("data/chunk-000/file-000.parquet");
         let mut images: Vec<Vec<Vec<u8>>> = vec![Vec::new(); self.cameras.len()];
+        let sampled = sample_indices(n);
+        let mut image_stats = vec![ImageStatsBuilder::default(); self.cameras.len()];
+        let mut depth_stats = vec![ImageStatsBuilder::default(); self.cameras.len()];
+        let mut depth_images: Vec<Vec<Vec<u8>>> = vec![Vec::new(); self.cameras.len()];
+        let quantiser = Quantiser::default();
+        let fps = self.options.fps;
+        for v in &mut self.videos {
+            v.begin()?;
+        }
         for t in 0..n {
             let f = frames(t)
                 .or_else(|e| fail(&self.root, "", format!("episode {index} frame {t}: {e}")))?;
-            for (c, img) in f.iter().enumerate() {
+            if f.len() != self.cameras.len() {
+                return fail(
+                    &self.root,
+                    "",
+                    format!(
+                        "episode {index} frame {t}: {} frames, {} cameras",
+                        f.len(),
+                        self.cameras.len()
+                    ),
+                );
+            }
+            let sample = sampled.binary_search(&t).is_ok();
+            let ncam = self.cameras.len();
+            for (c, frame) in f.iter().enumerate() {
+                let img = &frame.rgb;
                 let (_, w, h) = &self.cameras[c];
                 if img.dimensions() != (*w, *h) {
                     return fail(
@@ -506,40 +1060,46 @@ impl DatasetWriter {
                         format!("frame {t}: {}x{}, not {w}x{h}", img.width(), img.height()),
                     );
                 }
-                let s = &mut self.image_sums[c];
-                if t % 4 == 0 {
-                    for p in img.pixels() {
-                        for k in 0..3 {
-                            let v = f64::from(p.0[k]) / 255.0;
-                            s.min[k] = s.min[k].min(v);
-                            s.max[k] = s.max[k].max(v);
-                            s.sum[k] += v;
-                            s.sum2[k] += v * v;
-                        }
-                    }
-                    s.n += f64::from(img.width() * img.height());
+                if sample {
+                    image_stats[c].add(img);
                 }
-                s.frames += 1;
-                if self.options.video {
-                    let e = &mut self.encoders[c];
-                    let stdin = e
-                        .child
-                        .stdin
-                        .as_mut()
-                        .map_or_else(|| fail(&e.path, &e.key, "ffmpeg closed its input"), Ok)?;
-                    if let Err(err) = stdin.write_all(img.as_raw()) {
-                        let _ = e.child.wait();
-                        let tail = log_tail(&self.root, &self.cameras[c].0);
-                        return fail(&e.path, &e.key, format!("ffmpeg: {err}: {tail}"));
-                    }
+                if let Some(v) = self.videos.get_mut(c) {
+                    v.push(img)?;
                 } else {
                     let mut png = Vec::new();
                     img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
                         .or_else(|err| fail(&self.root, &self.cameras[c].0, err.to_string()))?;
                     images[c].push(png);
                 }
+                if self.options.depth {
+                    let d = &frame.depth.metres;
+                    let name = &self.cameras[c].0;
+                    if d.len() != (*w * *h) as usize || !d.iter().any(|x| x.is_finite()) {
+                        return fail(
+                            &self.root,
+                            &format!("observation.images.{name}_depth"),
+                            format!("episode {index} frame {t}: camera {name} has no depth map of {w}x{h} (write without depth)"),
+                        );
+                    }
+                    if sample {
+                        depth_stats[c].add_depth(d, (*w, *h));
+                    }
+                    if let Some(e) = self.videos.get_mut(ncam + c).filter(|v| v.depth) {
+                        e.push_depth(d, &quantiser)?;
+                    } else {
+                        let tiff =
+                            tiff_bytes(d, (*w, *h)).or_else(|err| fail(&self.root, name, err))?;
+                        depth_images[c].push(tiff);
+                    }
+                }
             }
         }
+        // each video's episode into its file, or the next file at the size limit
+        let spans = self
+            .videos
+            .iter_mut()
+            .map(|v| v.end(n))
+            .collect::<Result<Vec<_>, _>>()?;
         let f32s = |v: &Vec<f64>| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
         let state: Vec<Vec<f32>> = rows.iter().map(|r| f32s(&r.0)).collect();
         let action: Vec<Vec<f32>> = rows.iter().map(|r| f32s(&r.1)).collect();
@@ -562,15 +1122,17 @@ impl DatasetWriter {
                     format!("observation.images.{name}"),
                     Values::Image(std::mem::take(&mut images[c])),
                 ));
+                if self.options.depth {
+                    columns.push((
+                        format!("observation.images.{name}_depth"),
+                        Values::Image(std::mem::take(&mut depth_images[c])),
+                    ));
+                }
             }
         }
         columns.push((
             "timestamp".into(),
-            Values::Float(
-                (0..n)
-                    .map(|t| (t as f64 / self.options.fps) as f32)
-                    .collect(),
-            ),
+            Values::Float((0..n).map(|t| (t as f64 / fps) as f32).collect()),
         ));
         columns.push(("frame_index".into(), Values::Long((0..n as i64).collect())));
         columns.push(("episode_index".into(), Values::Long(vec![index; n])));
@@ -587,10 +1149,22 @@ impl DatasetWriter {
         }
         let refs: Vec<(String, &Values)> = columns.iter().map(|(k, v)| (k.clone(), v)).collect();
         if self.data.is_none() {
-            self.data = Some(Table::create(&data_path, &refs, Vec::new())?);
+            let path = self
+                .root
+                .join(format!("data/{}", chunk_file(self.data_file, "parquet")));
+            self.data = Some(Table::create(&path, &refs, Vec::new())?);
         }
+        let data_file = self.data_file;
         if let Some(d) = self.data.as_mut() {
             d.row_group(&refs)?;
+            // a data file that has reached its size limit is closed; the next episode starts another
+            let written = d.writer.as_ref().map_or(0, |w| w.bytes_written());
+            if written as f64 >= self.options.data_file_mb * 1e6 {
+                if let Some(d) = self.data.take() {
+                    d.close()?;
+                }
+                self.data_file = next_file(self.data_file);
+            }
         }
         let (s64, a64) = (back(&state), back(&action));
         self.episodes.push(EpisodeRow {
@@ -598,9 +1172,18 @@ impl DatasetWriter {
             task: task.to_string(),
             length: n as i64,
             from: self.frames,
-            video_from_s: self.frames as f64 / self.options.fps,
+            data_file,
+            videos: spans,
             state: stats(&s64),
             action: stats(&a64),
+            images: image_stats
+                .into_iter()
+                .map(|b| b.finish().unwrap_or_default())
+                .collect(),
+            depths: depth_stats
+                .into_iter()
+                .map(|b| b.finish().unwrap_or_default())
+                .collect(),
         });
         self.all_state.extend(s64);
         self.all_action.extend(a64);
@@ -616,75 +1199,35 @@ impl DatasetWriter {
         if let Some(d) = self.data.take() {
             d.close()?;
         }
-        for mut e in std::mem::take(&mut self.encoders) {
-            drop(e.child.stdin.take());
-            let status = e
-                .child
-                .wait()
-                .or_else(|err| fail(&e.path, &e.key, err.to_string()))?;
-            let name = e.key.trim_start_matches("observation.images.").to_string();
-            if !status.success() {
-                return fail(
-                    &e.path,
-                    &e.key,
-                    format!("ffmpeg: {}", log_tail(&self.root, &name)),
-                );
-            }
-            let _ = std::fs::remove_file(log_path(&self.root, &name));
-            let _ = (e.width, e.height);
-        }
         let fps = self.options.fps;
         // meta/episodes
         let ep = &self.episodes;
-        let stat_cols =
-            |prefix: &str, f: &dyn Fn(&EpisodeRow) -> &Stats| -> Vec<(String, Values)> {
-                vec![
-                    (
-                        format!("stats/{prefix}/min"),
-                        Values::Doubles(ep.iter().map(|e| f(e).min.clone()).collect()),
-                    ),
-                    (
-                        format!("stats/{prefix}/max"),
-                        Values::Doubles(ep.iter().map(|e| f(e).max.clone()).collect()),
-                    ),
-                    (
-                        format!("stats/{prefix}/mean"),
-                        Values::Doubles(ep.iter().map(|e| f(e).mean.clone()).collect()),
-                    ),
-                    (
-                        format!("stats/{prefix}/std"),
-                        Values::Doubles(ep.iter().map(|e| f(e).std.clone()).collect()),
-                    ),
-                    (
-                        format!("stats/{prefix}/count"),
+        let stat_cols = |prefix: &str,
+                         nested: bool,
+                         f: &dyn Fn(&EpisodeRow) -> &Stats|
+         -> Vec<(String, Values)> {
+            STAT_NAMES
+                .iter()
+                .map(|&s| {
+                    let name = format!("stats/{prefix}/{s}");
+                    let v = if s == "count" {
                         Values::Longs(
                             ep.iter()
                                 .map(|e| f(e).count.iter().map(|&c| c as i64).collect())
                                 .collect(),
-                        ),
-                    ),
-                    (
-                        format!("stats/{prefix}/q01"),
-                        Values::Doubles(ep.iter().map(|e| f(e).q01.clone()).collect()),
-                    ),
-                    (
-                        format!("stats/{prefix}/q10"),
-                        Values::Doubles(ep.iter().map(|e| f(e).q10.clone()).collect()),
-                    ),
-                    (
-                        format!("stats/{prefix}/q50"),
-                        Values::Doubles(ep.iter().map(|e| f(e).q50.clone()).collect()),
-                    ),
-                    (
-                        format!("stats/{prefix}/q90"),
-                        Values::Doubles(ep.iter().map(|e| f(e).q90.clone()).collect()),
-                    ),
-                    (
-                        format!("stats/{prefix}/q99"),
-                        Values::Doubles(ep.iter().map(|e| f(e).q99.clone()).collect()),
-                    ),
-                ]
-            };
+                        )
+                    } else {
+                        let rows = ep.iter().map(|e| f(e).get(s).unwrap_or_default()).collect();
+                        if nested {
+                            Values::Channels(rows)
+                        } else {
+                            Values::Doubles(rows)
+                        }
+                    };
+                    (name, v)
+                })
+                .collect()
+        };
         let mut cols: Vec<(String, Values)> = vec![
             (
                 "episode_index".into(),
@@ -698,8 +1241,14 @@ impl DatasetWriter {
                 "length".into(),
                 Values::Long(ep.iter().map(|e| e.length).collect()),
             ),
-            ("data/chunk_index".into(), Values::Long(vec![0; ep.len()])),
-            ("data/file_index".into(), Values::Long(vec![0; ep.len()])),
+            (
+                "data/chunk_index".into(),
+                Values::Long(ep.iter().map(|e| e.data_file.0).collect()),
+            ),
+            (
+                "data/file_index".into(),
+                Values::Long(ep.iter().map(|e| e.data_file.1).collect()),
+            ),
             (
                 "dataset_from_index".into(),
                 Values::Long(ep.iter().map(|e| e.from).collect()),
@@ -709,27 +1258,45 @@ impl DatasetWriter {
                 Values::Long(ep.iter().map(|e| e.from + e.length).collect()),
             ),
         ];
-        if self.options.video {
-            for (name, _, _) in &self.cameras {
-                let k = format!("videos/observation.images.{name}");
-                cols.push((format!("{k}/chunk_index"), Values::Long(vec![0; ep.len()])));
-                cols.push((format!("{k}/file_index"), Values::Long(vec![0; ep.len()])));
-                cols.push((
-                    format!("{k}/from_timestamp"),
-                    Values::Double(ep.iter().map(|e| e.video_from_s).collect()),
-                ));
-                cols.push((
-                    format!("{k}/to_timestamp"),
-                    Values::Double(
-                        ep.iter()
-                            .map(|e| e.video_from_s + e.length as f64 / fps)
-                            .collect(),
-                    ),
+        for (c, v) in self.videos.iter().enumerate() {
+            let k = format!("videos/{}", v.key);
+            cols.push((
+                format!("{k}/chunk_index"),
+                Values::Long(ep.iter().map(|e| e.videos[c].0 .0).collect()),
+            ));
+            cols.push((
+                format!("{k}/file_index"),
+                Values::Long(ep.iter().map(|e| e.videos[c].0 .1).collect()),
+            ));
+            cols.push((
+                format!("{k}/from_timestamp"),
+                Values::Double(ep.iter().map(|e| e.videos[c].1).collect()),
+            ));
+            cols.push((
+                format!("{k}/to_timestamp"),
+                Values::Double(
+                    ep.iter()
+                        .map(|e| e.videos[c].1 + e.length as f64 / fps)
+                        .collect(),
+                ),
+            ));
+        }
+        cols.extend(stat_cols("observation.state", false, &|e| &e.state));
+        cols.extend(stat_cols("action", false, &|e| &e.action));
+        for (c, (name, _, _)) in self.cameras.iter().enumerate() {
+            cols.extend(stat_cols(
+                &format!("observation.images.{name}"),
+                true,
+                &|e| &e.images[c],
+            ));
+            if self.options.depth {
+                cols.extend(stat_cols(
+                    &format!("observation.images.{name}_depth"),
+                    true,
+                    &|e| &e.depths[c],
                 ));
             }
         }
-        cols.extend(stat_cols("observation.state", &|e| &e.state));
-        cols.extend(stat_cols("action", &|e| &e.action));
         cols.push((
             "meta/episodes/chunk_index".into(),
             Values::Long(vec![0; ep.len()]),
@@ -821,18 +1388,15 @@ impl DatasetWriter {
                 .unwrap_or_default(),
         );
         for (c, (name, _, _)) in self.cameras.iter().enumerate() {
-            let s = &self.image_sums[c];
-            let ch = |v: [f64; 3]| serde_json::json!([[[v[0]]], [[v[1]]], [[v[2]]]]);
-            let mean = s.sum.map(|x| x / s.n.max(1.0));
-            let std = [0, 1, 2].map(|k| {
-                (s.sum2[k] / s.n.max(1.0) - mean[k] * mean[k])
-                    .max(0.0)
-                    .sqrt()
-            });
-            all.insert(
-                format!("observation.images.{name}"),
-                serde_json::json!({"min": ch(s.min), "max": ch(s.max), "mean": ch(mean), "std": ch(std), "count": [s.frames]}),
-            );
+            // per channel, as LeRobot aggregates its episodes' image stats
+            let parts: Vec<&Stats> = self.episodes.iter().map(|e| &e.images[c]).collect();
+            if let Some(s) = aggregate(&parts) {
+                all.insert(format!("observation.images.{name}"), channel_json(&s));
+            }
+            let parts: Vec<&Stats> = self.episodes.iter().map(|e| &e.depths[c]).collect();
+            if let Some(s) = aggregate(&parts).filter(|_| self.options.depth) {
+                all.insert(format!("observation.images.{name}_depth"), channel_json(&s));
+            }
         }
         let write_json = |p: &Path, v: &serde_json::Value| -> Result<(), LerobotError> {
             let text = serde_json::to_string_pretty(v).unwrap_or_default();
@@ -864,6 +1428,12 @@ impl DatasetWriter {
                 });
             }
             features.insert(format!("observation.images.{name}"), f);
+            if self.options.depth {
+                features.insert(
+                    format!("observation.images.{name}_depth"),
+                    depth_feature(self.options.video, (*w, *h), fps, &Quantiser::default()),
+                );
+            }
         }
         features.insert("timestamp".into(), scalar("float32"));
         for k in ["frame_index", "episode_index", "index", "task_index"] {
@@ -878,9 +1448,9 @@ impl DatasetWriter {
             "total_episodes": self.episodes.len(),
             "total_frames": total,
             "total_tasks": self.tasks.len(),
-            "chunks_size": 1000,
-            "data_files_size_in_mb": 100,
-            "video_files_size_in_mb": 200,
+            "chunks_size": CHUNKS_SIZE,
+            "data_files_size_in_mb": self.options.data_file_mb,
+            "video_files_size_in_mb": self.options.video_file_mb,
             "fps": if fps.fract() == 0.0 { serde_json::json!(fps as i64) } else { serde_json::json!(fps) },
             "splits": {"train": format!("0:{}", self.episodes.len())},
             "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
@@ -890,4 +1460,47 @@ impl DatasetWriter {
         write_json(&self.root.join("meta/info.json"), &info)?;
         Ok(self.root.clone())
     }
+}
+
+/// Per-channel stats as LeRobot's stats.json holds them: each stat (3, 1, 1), the count (1,).
+pub fn channel_json(s: &Stats) -> serde_json::Value {
+    let mut m = serde_json::Map::new();
+    for name in STAT_NAMES {
+        let v = s.get(name).unwrap_or_default();
+        m.insert(
+            name.into(),
+            if name == "count" {
+                serde_json::json!(s.count)
+            } else {
+                serde_json::Value::Array(v.iter().map(|x| serde_json::json!([[x]])).collect())
+            },
+        );
+    }
+    serde_json::Value::Object(m)
+}
+
+/// A depth feature's `info.json` entry, as LeRobot 0.6 writes it (metres, `depth_unit` "m").
+pub fn depth_feature(
+    video: bool,
+    (w, h): (u32, u32),
+    fps: f64,
+    q: &Quantiser,
+) -> serde_json::Value {
+    let mut f = serde_json::json!({
+        "dtype": if video { "video" } else { "image" },
+        "shape": [h, w, 1],
+        "names": ["height", "width", "channels"],
+        "info": {"is_depth_map": true, "depth_unit": "m"},
+    });
+    if video {
+        f["info"] = serde_json::json!({
+            "is_depth_map": true, "depth_unit": "m",
+            "video.height": h, "video.width": w, "video.codec": "hevc", "video.pix_fmt": "gray12le",
+            "video.fps": fps, "video.channels": 1, "has_audio": false, "video.g": 2,
+            "video.extra_options": {"x265-params": "lossless=1"},
+            "video.depth_min": q.min_m, "video.depth_max": q.max_m, "video.shift": q.shift_m,
+            "video.use_log": q.log
+        });
+    }
+    f
 }

@@ -10,11 +10,17 @@
 //!   whole from ropa's model, and updated in place at the replaced steps of an augmented copy.
 //! - [`lerobot`]: LeRobot v3.0 datasets, read: `meta/` (info, tasks, episodes), the data parquet files
 //!   (record reader, no arrow) and the frames (AV1 video decoded by `ffmpeg`, or PNG in image mode);
-//!   [`lerobot_writer`] writes them (parquet column writers, AV1 encoded by `ffmpeg`'s libsvtav1).
+//!   [`lerobot_writer`] writes them (parquet column writers, AV1 encoded by `ffmpeg`'s libsvtav1);
+//!   [`lerobot_append`] writes an input dataset back with augmented copies appended (its files
+//!   copied byte for byte, its rows value for value through [`parquet_rows`]); [`lerobot_depth`]:
+//!   depth as LeRobot ≥ 0.6 stores it (12-bit log-quantised HEVC, TIFF frames).
 
 pub mod aloha;
 pub mod lerobot;
+pub mod lerobot_append;
+pub mod lerobot_depth;
 pub mod lerobot_writer;
+pub mod parquet_rows;
 pub mod pickle;
 pub mod pickler;
 pub mod rlbench;

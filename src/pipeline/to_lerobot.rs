@@ -3,7 +3,8 @@
 //! state and action vectors named by the task's `[episode]` names (each arm's joints, then its
 //! gripper, in `[dataset] arm_order`), `observation.effort` when every step records efforts (the
 //! grippers' as 0), each camera as `observation.images.<cam>` (AV1 video, or PNG with `--image-mode`),
-//! the episode's language goal as its task. The dataset is built in a temporary folder beside the
+//! the episode's language goal as its task; with `[output] lerobot_depth = true` each camera's depth
+//! as `observation.images.<cam>_depth` in LeRobot ≥ 0.6's format. The dataset is built in a temporary folder beside the
 //! target and renamed into place; an existing folder is never replaced.
 
 use std::path::{Path, PathBuf};
@@ -138,7 +139,10 @@ pub fn mcaps_to_lerobot(
                 names: value_names(task, order),
                 effort,
                 provenance_column: replaced.is_some(),
+                depth: task.file.output.lerobot_depth.unwrap_or(false),
                 crf: task.file.output.video_crf.unwrap_or(30),
+                data_file_mb: task.file.output.data_file_mb(),
+                video_file_mb: task.file.output.video_file_mb(),
             },
         )?;
         let mut frames = 0;
@@ -154,9 +158,9 @@ pub fn mcaps_to_lerobot(
                 );
             }
             let mut it = reader.steps()?;
-            let mut next = |t: usize| -> Result<Vec<crate::episode::RgbImage>, String> {
+            let mut next = |t: usize| -> Result<Vec<crate::episode::CameraFrame>, String> {
                 match it.next() {
-                    Some(Ok(s)) => Ok(s.cameras.into_iter().map(|c| c.rgb).collect()),
+                    Some(Ok(s)) => Ok(s.cameras),
                     Some(Err(e)) => Err(e.to_string()),
                     None => Err(format!("no step {t}")),
                 }

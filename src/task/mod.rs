@@ -110,6 +110,27 @@ pub struct OutputConfig {
     /// LeRobot output: the AV1 encoder's constant rate factor, 0..=63 (default 30, LeRobot's; lower
     /// keeps more of the frames and makes larger videos).
     pub video_crf: Option<u8>,
+    /// LeRobot output: a data file is closed at this size and the next episode starts a new one
+    /// (MB; default 100, LeRobot's `data_files_size_in_mb`).
+    pub data_files_size_in_mb: Option<f64>,
+    /// LeRobot output: the same for video files (MB; default 200, `video_files_size_in_mb`).
+    pub video_files_size_in_mb: Option<f64>,
+    /// LeRobot output from MCAP (`ropa convert --to lerobot`): write each camera's depth as
+    /// `observation.images.<cam>_depth`, as LeRobot ≥ 0.6 stores it (default false: LeRobot 0.4, the
+    /// registry's newest, cannot load depth features). A LeRobot input's depth is always written back.
+    pub lerobot_depth: Option<bool>,
+}
+
+impl OutputConfig {
+    /// LeRobot's data file limit (MB).
+    pub fn data_file_mb(&self) -> f64 {
+        self.data_files_size_in_mb.unwrap_or(100.0)
+    }
+
+    /// LeRobot's video file limit (MB).
+    pub fn video_file_mb(&self) -> f64 {
+        self.video_files_size_in_mb.unwrap_or(200.0)
+    }
 }
 
 /// The formats `[dataset] format` names.
@@ -270,6 +291,16 @@ impl Task {
         if let Some(crf) = file.output.video_crf {
             if crf > 63 {
                 return Err(bad(format!("output.video_crf = {crf}: 0..=63 expected")).into());
+            }
+        }
+        for (name, v) in [
+            ("data_files_size_in_mb", file.output.data_files_size_in_mb),
+            ("video_files_size_in_mb", file.output.video_files_size_in_mb),
+        ] {
+            if let Some(mb) = v {
+                if !(mb.is_finite() && mb > 0.0 && mb <= 1e6) {
+                    return Err(bad(format!("output.{name} = {mb}: 0 < MB ≤ 1e6 expected")).into());
+                }
             }
         }
         if let Some(d) = &file.dataset {

@@ -2,12 +2,14 @@
 //! ropa's episode model (`DIR/converted/episode_<index:06>.mcap`,
 //! [`crate::dataset::lerobot::episode_layout`] with the task's `[episode]` names looked up in the
 //! features' `names`, and `[dataset.cameras.*]` calibration), and those files are the run's inputs.
-//! After the run the dataset is written back as a LeRobot v3.0 dataset, `DIR/lerobot/`
-//! ([`crate::pipeline::to_lerobot`]): the original episodes (their values exactly; their frames
-//! decoded and encoded again, in the input's video or image mode) and after them the augmented copies
-//! as new episodes, with the per-frame column `ropa.replaced` (1 at a replaced state) and
-//! `meta/ropa_provenance.json` (per new episode: its source episode, replaced frames, the augmented
-//! MCAP and its provenance). `[output] format = "mcap"` writes the MCAP outputs only.
+//! After the run the dataset is written back as `DIR/lerobot/`
+//! ([`crate::dataset::lerobot_append`]): the input dataset with every file it holds copied byte
+//! for byte (the videos included) but its data parquet files (the same rows value for value, plus
+//! the per-frame column `ropa.replaced`) and `meta/info.json` / `meta/stats.json`; the augmented
+//! copies appended as new episodes in new data and video files, and `meta/ropa_provenance.json`
+//! (per new episode: its source episode, replaced frames, the augmented MCAP and its provenance;
+//! which files were copied and which written). `[output] format = "mcap"` writes the MCAP outputs
+//! only.
 
 use std::path::{Path, PathBuf};
 
@@ -16,7 +18,8 @@ use anyhow::Context;
 use super::output::Manifest;
 use super::records::EpisodeProvenance;
 use crate::dataset::lerobot::{self, Dataset, EpisodeSteps};
-use crate::episode::{DepthEncoding, WriteOptions};
+use crate::dataset::lerobot_append::{write_augmented, AppendOptions, Augmented};
+use crate::episode::{DepthEncoding, EpisodeReader, WriteOptions};
 use crate::task::atomic::{self, Policy};
 use crate::task::{Task, UsageError};
 
@@ -143,6 +146,7 @@ pub fn export(
 ) -> anyhow::Result<Vec<(PathBuf, String)>> {
     let root = out.join(EXPORTED);
     let mut originals = Vec::new();
+    let mut indices = Vec::new();
     let mut augmented = Vec::new();
     let mut marks = Vec::new();
     let mut provenance = Vec::new();
@@ -169,6 +173,7 @@ pub fn export(
             "contact_method": prov.contact_method,
         }));
         originals.push(out.join(&entry.original));
+        indices.push(s.index);
         augmented.push(out.join(&entry.augmented));
         marks.push(replaced);
     }
@@ -185,29 +190,81 @@ pub fn export(
         }
         std::fs::remove_dir_all(&root).with_context(|| format!("replacing {}", root.display()))?;
     }
-    let video = {
-        let ds = Dataset::open(&sources[0].root).map_err(|e| UsageError(e.to_string()))?;
-        !ds.info.features.values().any(|f| f.dtype == "image")
+    let ds = Dataset::open(&sources[0].root).map_err(|e| UsageError(e.to_string()))?;
+    let options = task.lerobot_options();
+    let Some(first) = ds.episodes.first() else {
+        return Ok(Vec::new());
     };
-    let n = originals.len();
-    let inputs: Vec<PathBuf> = originals.into_iter().chain(augmented).collect();
-    let flags: Vec<Vec<bool>> = marks
-        .iter()
-        .map(|m| vec![false; m.len()])
-        .chain(marks.iter().cloned())
-        .collect();
-    crate::pipeline::to_lerobot::mcaps_to_lerobot(task, &inputs, &root, video, Some(&flags))?;
+    let (_, _, keys) = lerobot::episode_layout(&ds, first, &options)?;
+    let config = &task.file.episode;
+    let mut copies = Vec::with_capacity(originals.len());
+    for ((source, aug), replaced) in indices.into_iter().zip(&augmented).zip(marks) {
+        let low = EpisodeReader::open_joints(aug, config)
+            .with_context(|| format!("reading {}", aug.display()))?;
+        let mut steps = Vec::new();
+        for (t, st) in low.steps()?.enumerate() {
+            steps.push(st.with_context(|| format!("reading step {t} of {}", aug.display()))?);
+        }
+        let reader = EpisodeReader::open(aug, config)
+            .with_context(|| format!("reading {}", aug.display()))?;
+        let mut it = reader.steps()?;
+        let frames = move |t: usize| -> Result<Vec<crate::episode::CameraFrame>, String> {
+            match it.next() {
+                Some(Ok(s)) => Ok(s.cameras),
+                Some(Err(e)) => Err(e.to_string()),
+                None => Err(format!("no step {t}")),
+            }
+        };
+        copies.push(Augmented {
+            source,
+            replaced,
+            steps,
+            frames: Box::new(frames),
+        });
+    }
+    let tmp = atomic::temporary_folder(&root)?;
+    let written = write_augmented(
+        &ds,
+        &tmp,
+        &options,
+        &keys,
+        copies,
+        &AppendOptions {
+            crf: task.file.output.video_crf.unwrap_or(30),
+            data_file_mb: task.file.output.data_file_mb(),
+            video_file_mb: task.file.output.video_file_mb(),
+        },
+    );
+    let report = match written {
+        Ok(r) => r,
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&tmp);
+            return Err(e.into());
+        }
+    };
     let record = serde_json::json!({
         "source": sources[0].root,
-        "original_episodes": format!("0..{n}"),
-        "augmented_episodes": format!("{n}..{}", 2 * n),
-        "frames": "the originals' values exactly; every frame decoded and encoded again",
+        "original_episodes": format!("0..{}", ds.episodes.len()),
+        "augmented_episodes": report.episodes,
+        "copied_byte_for_byte": report.copied,
+        "written": report.written,
+        "originals": "every file copied byte for byte but the data parquet files (their rows value for value, plus ropa.replaced = 0) and meta/info.json, meta/stats.json",
         "per_frame": "ropa.replaced: 1 at a replaced state of an augmented episode",
         "augmented": provenance,
     });
-    crate::task::atomic::write(
-        &root.join(PROVENANCE),
+    let prov = tmp.join(PROVENANCE);
+    let done = std::fs::write(
+        &prov,
         format!("{}\n", serde_json::to_string_pretty(&record)?).as_bytes(),
-    )?;
+    )
+    .with_context(|| format!("writing {}", prov.display()))
+    .and_then(|_| {
+        std::fs::rename(&tmp, &root)
+            .with_context(|| format!("moving {} to {}", tmp.display(), root.display()))
+    });
+    if let Err(e) = done {
+        let _ = std::fs::remove_dir_all(&tmp);
+        return Err(e);
+    }
     Ok(Vec::new())
 }
