@@ -63,6 +63,7 @@ fn generate(path: &Path, megabytes: u64) {
             distortion: vec![0.0; 5],
             frame_id: c.optical_frame.clone(),
             world_from_camera: Isometry3::identity(),
+            mount: None,
             near_m: Camera::DEFAULT_NEAR_M,
             far_m: Camera::DEFAULT_FAR_M,
         })

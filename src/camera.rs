@@ -28,6 +28,33 @@ pub struct CameraError {
     pub reason: &'static str,
 }
 
+/// Where a camera is mounted when it moves with an arm (a wrist camera): its pose in the arm's
+/// TCP frame (the rig's `tcp` link). Its world pose at a joint state is that arm's
+/// `world_from_tcp · tcp_from_camera`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mount {
+    /// `"left"` or `"right"`.
+    pub arm: String,
+    /// The camera's optical frame (OpenCV axes) in the TCP frame.
+    pub tcp_from_camera: Isometry3<f64>,
+}
+
+impl Mount {
+    /// The `/tf_static` parent frame of a mounted camera in ropa's episodes: `left_tcp` / `right_tcp`.
+    pub fn frame(&self) -> String {
+        format!("{}_tcp", self.arm)
+    }
+
+    /// The mount a `/tf_static` parent frame names (`left_tcp`, `right_tcp`), if any.
+    pub fn arm_of_frame(frame: &str) -> Option<&'static str> {
+        match frame {
+            "left_tcp" => Some("left"),
+            "right_tcp" => Some("right"),
+            _ => None,
+        }
+    }
+}
+
 /// A calibrated pinhole camera (see the module doc).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Camera {
@@ -51,8 +78,11 @@ pub struct Camera {
     pub distortion: Vec<f64>,
     /// Optical frame id.
     pub frame_id: String,
-    /// Camera pose in the world (OpenCV axes).
+    /// Camera pose in the world (OpenCV axes). For a mounted camera: its pose where it was last
+    /// placed ([`Camera::placed`]; identity until then).
     pub world_from_camera: Isometry3<f64>,
+    /// The arm it moves with, if it is mounted on one (a wrist camera).
+    pub mount: Option<Mount>,
     /// Near clip distance along z, metres (> 0).
     pub near_m: f64,
     /// Far clip distance along z, metres (> near).
@@ -84,9 +114,20 @@ impl Camera {
             distortion: Vec::new(),
             frame_id: String::new(),
             world_from_camera,
+            mount: None,
             near_m: Self::DEFAULT_NEAR_M,
             far_m: Self::DEFAULT_FAR_M,
         }
+    }
+
+    /// The camera where its mount puts it when the arm's TCP is at `world_from_tcp` (a fixed
+    /// camera: itself).
+    pub fn placed(&self, world_from_tcp: &Isometry3<f64>) -> Camera {
+        let mut c = self.clone();
+        if let Some(m) = &self.mount {
+            c.world_from_camera = world_from_tcp * m.tcp_from_camera;
+        }
+        c
     }
 
     /// Check the intrinsics, clip range and pose (the size is checked by whoever allocates).

@@ -10,8 +10,8 @@ use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use ropa::render::{
-    tile_2x2, untile_2x2, Camera, Light, Primitive, RenderContext, Scene, Shape, SkeletonOptions,
-    SkeletonPart, SkeletonStyle, TileOrder,
+    tile_2x2, untile_2x2, ArmSide, Camera, Light, Primitive, RenderContext, Scene, Shape,
+    SkeletonOptions, SkeletonPart, SkeletonStyle, TileOrder,
 };
 
 fn ctx() -> RenderContext {
@@ -726,4 +726,55 @@ fn invalid_cameras_are_rejected_with_the_field_named() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("near_m"), "{err}");
+}
+
+/// A camera mounted on an arm's TCP (a wrist camera) renders from where that TCP is: exactly the image
+/// of a fixed camera put at `world_from_tcp · tcp_from_camera`, for each arm pose; and the mount moves
+/// it with the arm (another pose, another image).
+#[test]
+fn a_mounted_camera_renders_from_its_arms_tcp() {
+    let mut ctx = ctx();
+    let options = SkeletonOptions::default();
+    // 30 cm behind the left TCP along its approach axis, looking along it
+    let tcp_from_camera = Isometry3::from_parts(
+        nalgebra::Translation3::new(0.0, 0.0, -0.3),
+        nalgebra::UnitQuaternion::identity(),
+    );
+    let mut mounted = common::front_camera(96, 72);
+    mounted.mount = Some(ropa::camera::Mount {
+        arm: "left".into(),
+        tcp_from_camera,
+    });
+    let mut images = Vec::new();
+    for pose in [0, 1] {
+        let arms = common::bimanual(pose);
+        let left = arms.iter().find(|a| a.side == ArmSide::Left).unwrap();
+        let mut fixed = common::front_camera(96, 72);
+        fixed.world_from_camera = left.tcp * tcp_from_camera;
+        let a = ctx.render_skeleton(&mounted, &arms, &options).unwrap();
+        let b = ctx.render_skeleton(&fixed, &arms, &options).unwrap();
+        assert_eq!(
+            a, b,
+            "pose {pose}: the mounted camera is the fixed one at the TCP's pose"
+        );
+        let placed = ropa::render::place(&mounted, &arms).unwrap();
+        assert!(
+            (placed.world_from_camera.translation.vector
+                - fixed.world_from_camera.translation.vector)
+                .norm()
+                < 1e-12
+        );
+        images.push(a);
+    }
+    assert_ne!(images[0], images[1], "the camera moved with the arm");
+    // a camera mounted on an arm the frame does not hold is an error naming it
+    let one_arm: Vec<_> = common::bimanual(0)
+        .into_iter()
+        .filter(|a| a.side == ArmSide::Right)
+        .collect();
+    let err = ctx
+        .render_skeleton(&mounted, &one_arm, &options)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("left arm"), "{err}");
 }

@@ -99,7 +99,12 @@ fn every_bundled_task_config_loads() {
 #[test]
 fn bundled_dataset_configs_load_and_the_aloha_camera_looks_down_at_the_table() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    for name in ["peract2.toml", "act-sim.toml", "aloha-sim.toml"] {
+    for name in [
+        "peract2.toml",
+        "act-sim.toml",
+        "aloha-sim.toml",
+        "aloha-real.toml",
+    ] {
         Task::load(&root.join("configs").join(name)).unwrap_or_else(|e| panic!("{name}: {e:#}"));
     }
     for name in ["act-sim.toml", "aloha-sim.toml"] {
@@ -117,5 +122,70 @@ fn bundled_dataset_configs_load_and_the_aloha_camera_looks_down_at_the_table() {
         assert!(v_y < v - 1.0 && (u_y - u).abs() < 1e-9, "+y is up");
         // fovy 78° over 480 rows: f = 240 / tan(39°)
         assert!((cam.fy - 296.3753).abs() < 1e-3, "{}", cam.fy);
+    }
+}
+
+/// `configs/aloha-real.toml`'s wrist cameras, placed by the rig's forward kinematics at q = 0, are where
+/// MuJoCo Menagerie's ALOHA 2 model puts `wrist_cam_left` / `wrist_cam_right` by its own body chain
+/// (base → gripper_link translations, gripper_base euler (0, 1.57, −1.57), the camera's euler
+/// (2.70526, 0, 0)): a known answer the config's TCP-relative numbers were not taken from directly.
+#[test]
+fn aloha_real_wrist_cameras_follow_the_arms_as_the_simulation_model_places_them() {
+    use ropa::robot::rig::Side;
+    use ropa::robot::RobotData;
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let task = Task::load(&root.join("configs/aloha-real.toml")).unwrap();
+    let cams = &task.file.dataset.as_ref().unwrap().cameras;
+    assert_eq!(cams.len(), 4);
+    for (name, side, position, view) in [
+        (
+            "cam_left_wrist",
+            Side::Left,
+            [-0.014367, -0.019066, 0.529517],
+            [0.90664, 0.00034, -0.42190],
+        ),
+        (
+            "cam_right_wrist",
+            Side::Right,
+            [0.014367, -0.018934, 0.529517],
+            [-0.90664, -0.00034, -0.42190],
+        ),
+    ] {
+        let cam = cams[name].camera(name, 640, 480).unwrap();
+        let mount = cam.mount.as_ref().expect("a mounted camera");
+        assert_eq!(mount.arm, side.name());
+        let arm = task.rig.arm(side);
+        let q = vec![0.0; arm.model.nq()];
+        let tcp = arm
+            .world_from_tcp(&mut RobotData::new(&arm.model), &q)
+            .unwrap();
+        let tcp = ropa::pose::to_isometry(&tcp);
+        let placed = cam.placed(&tcp).world_from_camera;
+        let p = placed.translation.vector;
+        let z = placed.rotation * nalgebra::Vector3::z();
+        for k in 0..3 {
+            assert!(
+                (p[k] - position[k]).abs() < 1e-5,
+                "{name} position {k}: {} vs {}",
+                p[k],
+                position[k]
+            );
+            assert!(
+                (z[k] - view[k]).abs() < 1e-4,
+                "{name} optical axis {k}: {} vs {}",
+                z[k],
+                view[k]
+            );
+        }
+    }
+    // the fixed cameras look at the table: its centre is in view of both
+    for name in ["cam_high", "cam_low"] {
+        let cam = cams[name].camera(name, 640, 480).unwrap();
+        assert!(cam.mount.is_none());
+        let (u, v, _) = cam.project(&nalgebra::Point3::new(0.0, 0.0, 0.05)).unwrap();
+        assert!(
+            (0.0..640.0).contains(&u) && (0.0..480.0).contains(&v),
+            "{name}: ({u}, {v})"
+        );
     }
 }

@@ -122,6 +122,15 @@ pub fn run(args: &AugmentArgs) -> anyhow::Result<()> {
         println!(
             "dataset: {o}/augmented (copies) and {o}/original; manifest: {o}/manifest.json; report: {o}/report/index.html"
         );
+    } else if written_as != task.format {
+        println!(
+            "dataset: {o}/{} (converted from the MCAP outputs: the episodes, then their augmented copies, as {}); MCAP: {o}/augmented and {o}/original; manifest: {o}/manifest.json; report: {o}/report/index.html",
+            match written_as {
+                crate::task::DatasetFormat::AlohaHdf5 => "aloha",
+                _ => "rlbench",
+            },
+            written_as.name()
+        );
     } else if task.format == crate::task::DatasetFormat::AlohaHdf5 {
         println!(
             "dataset: {o}/aloha (the HDF5 episodes and their augmented copies, in the input's layout); MCAP: {o}/augmented and {o}/original; manifest: {o}/manifest.json; report: {o}/report/index.html"

@@ -628,10 +628,16 @@ fn depth_store(
 /// up = [0.0, 0.0, 1.0]            # … with the world's up at the top of the image (default +z)
 /// # or quaternion_xyzw = [x, y, z, w]: world_from_camera's rotation, in `axes`
 /// axes = "opencv"                 # "opengl" (MuJoCo, Blender: looks along −z, y up)
+///
+/// [dataset.cameras.cam_left_wrist]
+/// mount = "left"                  # moves with the left arm: position and rotation are the
+///                                 # camera's pose in that arm's TCP frame (the rig's `tcp` link)
 /// ```
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct CameraCalibration {
+    /// `"left"` / `"right"`: mounted on that arm's TCP (a wrist camera), the pose relative to it.
+    pub mount: Option<String>,
     pub fx: Option<f64>,
     pub fy: Option<f64>,
     pub cx: Option<f64>,
@@ -726,6 +732,16 @@ impl CameraCalibration {
             Isometry3::from_parts(Translation3::from(p.coords), rotation),
         );
         cam.name = name.to_string();
+        if let Some(arm) = &self.mount {
+            if arm != "left" && arm != "right" {
+                return Err(format!("mount = {arm:?}: \"left\" or \"right\" expected"));
+            }
+            cam.mount = Some(crate::camera::Mount {
+                arm: arm.clone(),
+                tcp_from_camera: cam.world_from_camera,
+            });
+            cam.world_from_camera = Isometry3::identity();
+        }
         if let Some(n) = self.near_m {
             cam.near_m = n;
         }
@@ -1515,6 +1531,7 @@ mod tests {
     #[test]
     fn a_camera_looking_at_a_point_sees_it_at_the_principal_point() {
         let cal = CameraCalibration {
+            mount: None,
             fx: None,
             fy: None,
             cx: None,

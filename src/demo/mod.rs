@@ -607,6 +607,7 @@ pub fn write_episode_files(
                 distortion: vec![0.0; 5],
                 frame_id: cfg.optical_frame.clone(),
                 world_from_camera: scene::to_isometry(&pose),
+                mount: None,
                 near_m: crate::camera::Camera::DEFAULT_NEAR_M,
                 far_m: crate::camera::Camera::DEFAULT_FAR_M,
             })

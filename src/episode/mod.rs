@@ -46,7 +46,7 @@ pub use writer::{write_episode, DepthEncoding, EpisodeWriter, WriteOptions, Writ
 pub const EPISODE_FORMAT_VERSION: u32 = 1;
 
 /// Camera model and pose, constant over an episode (the one camera type, [`crate::camera`]).
-pub use crate::camera::Camera;
+pub use crate::camera::{Camera, Mount};
 
 /// Joint names of one arm.
 #[derive(Debug, Clone, PartialEq, Eq)]

@@ -12,7 +12,7 @@ use super::container::{decompress_chunk, message_at, parse_chunk, walk_records, 
 use super::msgs::{self, names, CameraInfoMsg, CompressedImageMsg, ImageMsg, JointStateMsg};
 use super::{
     ArmAction, ArmInfo, ArmState, Camera, CameraFrame, DepthImage, EpisodeConfig, EpisodeError,
-    EpisodeMeta, OnMissing, RgbImage, Step, EPISODE_FORMAT_VERSION,
+    EpisodeMeta, Mount, OnMissing, RgbImage, Step, EPISODE_FORMAT_VERSION,
 };
 use super::{Episode, TopicsConfig};
 
@@ -614,14 +614,38 @@ impl EpisodeReader {
                     format!("{:?}: not a calibrated camera", info.k),
                 ));
             }
-            let world_from_camera = compose_tf(&tf, &config.world_frame, &cam.optical_frame)
-                .map_err(|what| EpisodeError::Transform {
-                    file: file.path.clone(),
-                    topic: t.tf_static.clone(),
-                    world: config.world_frame.clone(),
-                    frame: cam.optical_frame.clone(),
-                    what,
-                })?;
+            // a camera whose frame hangs from an arm's TCP (`left_tcp` / `right_tcp`) is mounted on
+            // that arm (a wrist camera); every other one is placed in the world
+            let (world_from_camera, mount) =
+                match compose_tf(&tf, &config.world_frame, &cam.optical_frame) {
+                    Ok(pose) => (pose, None),
+                    Err(what) => {
+                        let on_arm = ["left_tcp", "right_tcp"].into_iter().find_map(|f| {
+                            let arm = Mount::arm_of_frame(f)?;
+                            compose_tf(&tf, f, &cam.optical_frame)
+                                .ok()
+                                .map(|p| (arm, p))
+                        });
+                        match on_arm {
+                            Some((arm, tcp_from_camera)) => (
+                                nalgebra::Isometry3::identity(),
+                                Some(Mount {
+                                    arm: arm.to_string(),
+                                    tcp_from_camera,
+                                }),
+                            ),
+                            None => {
+                                return Err(EpisodeError::Transform {
+                                    file: file.path.clone(),
+                                    topic: t.tf_static.clone(),
+                                    world: config.world_frame.clone(),
+                                    frame: cam.optical_frame.clone(),
+                                    what,
+                                })
+                            }
+                        }
+                    }
+                };
             cameras.push(Camera {
                 name: cam.name.clone(),
                 width: info.width,
@@ -634,6 +658,7 @@ impl EpisodeReader {
                 distortion: info.d,
                 frame_id: cam.optical_frame.clone(),
                 world_from_camera,
+                mount,
                 near_m: Camera::DEFAULT_NEAR_M,
                 far_m: Camera::DEFAULT_FAR_M,
             });

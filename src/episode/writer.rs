@@ -452,11 +452,22 @@ impl<W: Write + Seek> EpisodeWriter<W> {
     fn write_static(&mut self, t: u64) -> Result<(), EpisodeError> {
         let world = &self.config.world_frame;
         // each camera's pose, then the other static transforms of the metadata (arm bases)
+        // a mounted camera (a wrist camera) hangs from its arm's TCP frame
+        let mounts: Vec<String> = self
+            .meta
+            .cameras
+            .iter()
+            .map(|c| c.mount.as_ref().map(|m| m.frame()).unwrap_or_default())
+            .collect();
         let cameras = self
             .meta
             .cameras
             .iter()
-            .map(|c| (world, &c.frame_id, &c.world_from_camera));
+            .zip(&mounts)
+            .map(|(c, frame)| match &c.mount {
+                Some(m) => (frame, &c.frame_id, &m.tcp_from_camera),
+                None => (world, &c.frame_id, &c.world_from_camera),
+            });
         let others = self
             .meta
             .tf_static

@@ -90,10 +90,15 @@ pub fn mcap_to_aloha(
 pub fn calibration_toml(cameras: &[crate::camera::Camera]) -> String {
     let mut s = String::new();
     for c in cameras {
-        let p = c.world_from_camera.translation.vector;
-        let q = c.world_from_camera.rotation;
+        // a mounted camera's pose is in its arm's TCP frame
+        let (pose, mount) = match &c.mount {
+            Some(m) => (&m.tcp_from_camera, format!("mount = {:?}\n", m.arm)),
+            None => (&c.world_from_camera, String::new()),
+        };
+        let p = pose.translation.vector;
+        let q = pose.rotation;
         s.push_str(&format!(
-            "[dataset.cameras.{}]\nfx = {:?}\nfy = {:?}\ncx = {:?}\ncy = {:?}\nposition = [{:?}, {:?}, {:?}]\nquaternion_xyzw = [{:?}, {:?}, {:?}, {:?}]\nnear_m = {:?}\nfar_m = {:?}\n\n",
+            "[dataset.cameras.{}]\n{mount}fx = {:?}\nfy = {:?}\ncx = {:?}\ncy = {:?}\nposition = [{:?}, {:?}, {:?}]\nquaternion_xyzw = [{:?}, {:?}, {:?}, {:?}]\nnear_m = {:?}\nfar_m = {:?}\n\n",
             c.name, c.fx, c.fy, c.cx, c.cy, p.x, p.y, p.z, q.i, q.j, q.k, q.w, c.near_m, c.far_m
         ));
     }

@@ -30,6 +30,7 @@ use crate::dataset::pickle::{NdArray, Object, Value};
 use crate::dataset::pickler::dump;
 use crate::dataset::rlbench;
 use crate::episode::{EpisodeReader, Step};
+use crate::pose::to_isometry;
 use crate::robot::rig::Side;
 use crate::robot::{quat_xyzw, RobotData};
 use crate::task::atomic;
@@ -198,12 +199,27 @@ fn observation(
     step: &Step,
 ) -> anyhow::Result<Value> {
     let mut misc = vec![(key("variation_index"), Value::Int(0))];
+    let qs = task.joints.state_qs(step)?;
     for cam in cameras {
+        // a mounted camera (a wrist camera, as RLBench's own) where its arm's TCP puts it
+        let cam = match &cam.mount {
+            Some(m) => {
+                let (i, side) = if m.arm == "left" {
+                    (0, Side::Left)
+                } else {
+                    (1, Side::Right)
+                };
+                cam.placed(&to_isometry(
+                    &rig.arm(side).world_from_tcp(&mut data[i], &qs[i])?,
+                ))
+            }
+            None => cam.clone(),
+        };
         let flip = Matrix4::from_diagonal(&nalgebra::Vector4::new(-1.0, -1.0, 1.0, 1.0));
         let extrinsics = cam.world_from_camera.to_homogeneous() * flip;
         let k = Matrix3::new(-cam.fx, 0.0, cam.cx, 0.0, -cam.fy, cam.cy, 0.0, 0.0, 1.0);
         let rows: Vec<f64> = (0..9).map(|i| k[(i / 3, i % 3)]).collect();
-        let (near, far) = clip(cam);
+        let (near, far) = clip(&cam);
         misc.push((
             key(&format!("{}_camera_extrinsics", cam.name)),
             matrix4(&extrinsics),
@@ -218,7 +234,6 @@ fn observation(
         ));
         misc.push((key(&format!("{}_camera_far", cam.name)), Value::Float(far)));
     }
-    let qs = task.joints.state_qs(step)?;
     let mut arms = Vec::with_capacity(2);
     for (i, side) in Side::BOTH.into_iter().enumerate() {
         let state = match side {

@@ -12,7 +12,7 @@ use wgpu::util::DeviceExt;
 
 use super::mesh::{MeshKind, MeshRange, MeshSet, Vertex};
 use super::scene::{push_instances, Light, MeshInstance, Scene};
-use super::skeleton::{build_skeleton, ArmSkeleton, SkeletonOptions, SkeletonPart};
+use super::skeleton::{build_skeleton, ArmSide, ArmSkeleton, SkeletonOptions, SkeletonPart};
 use super::tile::{overlay, TileOrder};
 use super::{clip_from_camera, linear_depth, Camera, DepthImage, RenderError, Result};
 
@@ -104,6 +104,33 @@ pub(crate) fn unpad_rows(data: &[u8], width: u32, height: u32, padded: u32) -> V
         out.extend_from_slice(&data[start..start + row]);
     }
     out
+}
+
+/// `camera` placed by the TCP of the arm it is mounted on (unchanged when it is not mounted).
+pub fn place(camera: &Camera, arms: &[ArmSkeleton]) -> Result<Camera> {
+    let Some(m) = &camera.mount else {
+        return Ok(camera.clone());
+    };
+    let side = match m.arm.as_str() {
+        "left" => ArmSide::Left,
+        "right" => ArmSide::Right,
+        other => {
+            return Err(RenderError::Geometry {
+                what: format!("camera {:?} mount", camera.name),
+                reason: format!("arm {other:?}: \"left\" or \"right\" expected"),
+            })
+        }
+    };
+    let Some(arm) = arms.iter().find(|a| a.side == side) else {
+        return Err(RenderError::Geometry {
+            what: format!("camera {:?}", camera.name),
+            reason: format!(
+                "mounted on the {} arm, which the frame does not hold",
+                m.arm
+            ),
+        });
+    };
+    Ok(camera.placed(&arm.tcp))
 }
 
 /// What one skeleton frame shows: one camera, or four cameras tiled 2×2.
@@ -655,8 +682,24 @@ impl RenderContext {
         frame: &SkeletonFrame<'_>,
         options: &SkeletonOptions,
     ) -> Result<Pending> {
+        // a camera mounted on an arm (a wrist camera) sees from where that arm's TCP is
+        let placed: Vec<Camera>;
+        let view = match frame.view {
+            SkeletonView::Single(c) if c.mount.is_some() => {
+                placed = vec![place(c, frame.arms)?];
+                SkeletonView::Single(&placed[0])
+            }
+            SkeletonView::Tiled(cs, order) if cs.iter().any(|c| c.mount.is_some()) => {
+                placed = cs
+                    .iter()
+                    .map(|c| place(c, frame.arms))
+                    .collect::<Result<_>>()?;
+                SkeletonView::Tiled(&placed, order)
+            }
+            v => v,
+        };
         let job = UnlitJob {
-            view: frame.view,
+            view,
             parts: build_skeleton(frame.arms, options)?,
             background: options.background,
         };

@@ -48,7 +48,9 @@ pub mod tile;
 
 use nalgebra::{Isometry3, Matrix4};
 
-pub use context::{RenderContext, ShadedFrame, SkeletonFrame, SkeletonView, DEFAULT_TIMEOUT};
+pub use context::{
+    place, RenderContext, ShadedFrame, SkeletonFrame, SkeletonView, DEFAULT_TIMEOUT,
+};
 pub use scene::{Light, Primitive, Scene, Shape};
 pub use skeleton::{
     skeleton_parts, skeleton_primitives, ArmSide, ArmSkeleton, GripperGeometry, Palette,

@@ -12,7 +12,8 @@
 //! # format = "lerobot"        # a LeRobot v3.0 dataset (detected: meta/info.json), with cameras too
 //!
 //! [output]
-//! # format = "mcap"           # write the augmented dataset as MCAP only (default: the input's format)
+//! # format = "mcap"           # write the augmented dataset as MCAP only (default: the input's format);
+//! #                           # "lerobot" / "aloha-hdf5" / "rlbench": the MCAP outputs converted
 //!
 //! [rig.left] …                # see robot::rig
 //! [rig.right] …

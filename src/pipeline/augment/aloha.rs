@@ -19,8 +19,9 @@
 //! re-encoded at ALOHA's quality 50 and its `/compress_len`) and depth. It also holds
 //! `/ropa/replaced` (uint8 per step: 1 where the step was replaced) and the root attribute
 //! `ropa_provenance` (JSON: the source, the replaced steps, what was written, what stays as recorded).
-//! Nothing else of the file changes; the cameras the task does not use (wrist cameras) keep their
-//! recorded frames.
+//! Nothing else of the file changes; the cameras the task does not use keep their recorded frames (a
+//! wrist camera the task lists, with `mount = "left"` / `"right"` in its calibration, is synthesised
+//! like any other).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

@@ -41,6 +41,7 @@
 
 pub mod aloha;
 mod composite;
+pub mod convert_out;
 pub mod lerobot;
 pub mod output;
 mod produce;
@@ -224,15 +225,6 @@ pub fn run(task: &Task, options: &AugmentOptions) -> anyhow::Result<(Summary, Ma
     let out = options.out.clone();
     // every check that can refuse comes before anything is written or removed
     let written_as = task.file.output.format.unwrap_or(task.format);
-    if written_as != task.format && written_as != DatasetFormat::Mcap {
-        return Err(UsageError(format!(
-            "[output] format = \"{}\": a {} dataset is written as itself or as \"mcap\" (convert the MCAP outputs with `ropa convert --to {}`)",
-            written_as.name(),
-            task.format.name(),
-            written_as.name()
-        ))
-        .into());
-    }
     let foreign = match task.format {
         DatasetFormat::Mcap => None,
         DatasetFormat::Rlbench | DatasetFormat::AlohaHdf5 | DatasetFormat::Lerobot => {
@@ -366,7 +358,15 @@ pub fn run(task: &Task, options: &AugmentOptions) -> anyhow::Result<(Summary, Ma
     result?;
     manifest.finalise();
     manifest.save(&out)?;
-    if let Some(f) = foreign
+    if written_as != task.format && written_as != DatasetFormat::Mcap {
+        // another format than the input's: the MCAP outputs converted
+        let t0 = Instant::now();
+        convert_out::export(task, &out, written_as, &manifest)?;
+        summary.stages_s.insert(
+            format!("write_{}", written_as.name().replace('-', "_")),
+            t0.elapsed().as_secs_f64(),
+        );
+    } else if let Some(f) = foreign
         .as_ref()
         .filter(|_| written_as != DatasetFormat::Mcap)
     {

@@ -25,7 +25,7 @@ use crate::pipeline::views::{skeleton_options, Views};
 use crate::render::{ArmSkeleton, RenderContext, SkeletonOptions};
 use crate::task::jobs::OnBadEpisode;
 use crate::task::seed::{episode_key, state_rng, synthesis_seed};
-use crate::task::{error_chain, Task};
+use crate::task::{error_chain, Task, UsageError};
 
 /// Seconds per stage.
 pub(super) type Stages = BTreeMap<String, f64>;
@@ -187,6 +187,15 @@ fn produce_episode(
     let Some(ctx) = ctx.as_mut() else {
         anyhow::bail!("no renderer");
     };
+    if task.file.perturb.frame == PerturbFrame::Camera && meta.cameras[0].mount.is_some() {
+        return Err(UsageError(format!(
+            "{}: perturb.frame = \"camera\" turns perturbations into the first camera's frame, and {:?} moves with the {} arm: put a fixed camera first in [[episode.cameras]]",
+            file.display(),
+            meta.cameras[0].name,
+            meta.cameras[0].mount.as_ref().map_or("", |m| m.arm.as_str())
+        ))
+        .into());
+    }
     let frame_rotation = match task.file.perturb.frame {
         PerturbFrame::World => Rotation3::identity(),
         PerturbFrame::Camera => meta.cameras[0]
