@@ -12,7 +12,13 @@ set -euo pipefail
 COMMIT=7427f31801f944f5ec9ce53cda02862ce7d1638b   # lerobot 0.6.2
 SRC="${LEROBOT_SRC:-git+https://github.com/huggingface/lerobot@$COMMIT}"
 VENV="${LEROBOT06_VENV:-${XDG_CACHE_HOME:-$HOME/.cache}/ropa/venv-lerobot06}"
-PY="${PYTHON312:-$(command -v python3.12 || ls -d "$HOME"/.pyenv/versions/3.12*/bin/python3.12 2>/dev/null | head -1 || true)}"
+# a candidate counts only if it runs (a pyenv shim for a version not selected does not)
+PY="${PYTHON312:-}"
+if [ -z "$PY" ]; then
+  for c in python3.13 python3.12 "$HOME"/.pyenv/versions/3.1[23]*/bin/python3; do
+    if "$c" -c 'import sys; sys.exit(sys.version_info < (3, 12))' 2>/dev/null; then PY="$c"; break; fi
+  done
+fi
 if [ -z "$PY" ]; then
   echo "error: lerobot 0.6 needs Python >= 3.12: set PYTHON312=/path/to/python3.12" >&2
   exit 1

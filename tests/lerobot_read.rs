@@ -594,6 +594,133 @@ fn mcap_episodes_written_as_lerobot_load_in_lerobot_and_read_back() {
             assert!(vs_source.is_infinite(), "PNG frames are the source's");
         }
     }
+    // the stats LeRobot computes: LeRobot writes the same twin, and every stat of its meta/episodes
+    // and meta/stats.json is ropa's (LeRobot's float32 sums aside; its quantiles are histogram
+    // estimates, not numpy's), but the standard deviations, which are the values' own (two-pass),
+    // where lerobot 0.4.4 loses digits (E[x²] − E[x]² in float32) and overflows on frames (uint8
+    // squares: its image std is 0)
+    let theirs = f.dataset("lr-stats", &[]);
+    let read_stats = |root: &Path| -> serde_json::Value {
+        serde_json::from_str(&run(Command::new(&f.lerobot)
+            .arg(script("make_lerobot_dataset.py"))
+            .arg("stats")
+            .arg(root)))
+        .unwrap()
+    };
+    let (lerobot, ours) = (read_stats(&theirs), read_stats(&f.dir.join("rt-video")));
+    let values = |v: &serde_json::Value| -> Vec<f64> {
+        v.as_array()
+            .map(|a| a.iter().filter_map(serde_json::Value::as_f64).collect())
+            .unwrap_or_default()
+    };
+    let two_pass_std = |cols: Vec<Vec<f64>>| -> Vec<f64> {
+        cols.iter()
+            .map(|c| {
+                let m = c.iter().sum::<f64>() / c.len() as f64;
+                (c.iter().map(|x| (x - m).powi(2)).sum::<f64>() / c.len() as f64).sqrt()
+            })
+            .collect()
+    };
+    let f32_col = |k: usize, get: &dyn Fn(&ropa::episode::Step) -> Vec<f64>| -> Vec<f64> {
+        twin.steps
+            .iter()
+            .map(|s| f64::from(get(s)[k] as f32))
+            .collect()
+    };
+    let state_of = |s: &ropa::episode::Step| -> Vec<f64> {
+        model_row(&s.left, false)
+            .into_iter()
+            .chain(model_row(&s.right, false))
+            .collect()
+    };
+    let true_std: std::collections::BTreeMap<&str, Vec<f64>> = [
+        (
+            "observation.state",
+            two_pass_std((0..14).map(|k| f32_col(k, &state_of)).collect()),
+        ),
+        (
+            "observation.images.front",
+            two_pass_std(
+                (0..3)
+                    .map(|c| {
+                        twin.steps
+                            .iter()
+                            .flat_map(|s| {
+                                s.cameras[0]
+                                    .rgb
+                                    .pixels()
+                                    .map(move |p| f64::from(p.0[c]) / 255.0)
+                            })
+                            .collect()
+                    })
+                    .collect(),
+            ),
+        ),
+    ]
+    .into();
+    let mut compared = 0;
+    for (what, theirs, ours) in [
+        (
+            "meta/episodes",
+            &lerobot["episodes"][0],
+            &ours["episodes"][0],
+        ),
+        ("stats.json", &lerobot["stats"], &ours["stats"]),
+    ] {
+        let flat = |v: &serde_json::Value| -> Vec<(String, Vec<f64>)> {
+            match v.as_object() {
+                Some(m) if what == "meta/episodes" => {
+                    m.iter().map(|(k, x)| (k.clone(), values(x))).collect()
+                }
+                Some(m) => m
+                    .iter()
+                    .flat_map(|(feature, st)| {
+                        st.as_object()
+                            .into_iter()
+                            .flatten()
+                            .map(move |(s, x)| (format!("stats/{feature}/{s}"), values(x)))
+                    })
+                    .collect(),
+                None => Vec::new(),
+            }
+        };
+        let ours: std::collections::BTreeMap<String, Vec<f64>> = flat(ours).into_iter().collect();
+        for (key, want) in flat(theirs) {
+            let got = ours.get(&key).unwrap_or_else(|| panic!("{what}: no {key}"));
+            assert_eq!(got.len(), want.len(), "{what} {key}");
+            let feature = key.split('/').nth(1).unwrap_or_default();
+            let image = feature.starts_with("observation.images");
+            if key.ends_with("/std") {
+                if let Some(exact) = true_std.get(feature) {
+                    for (k, (g, e)) in got.iter().zip(exact).enumerate() {
+                        assert!(
+                            (g - e).abs() <= 1e-9 * (1.0 + e),
+                            "{what} {key}[{k}]: {g} vs {e}"
+                        );
+                    }
+                }
+                if !image {
+                    for (k, (g, w)) in got.iter().zip(&want).enumerate() {
+                        assert!(
+                            (g - w).abs() <= 1e-4 * (1.0 + w),
+                            "{what} {key}[{k}]: {g} vs lerobot's {w}"
+                        );
+                    }
+                }
+            } else {
+                // frames: LeRobot's stats of the same uint8 values, exactly; vectors: its float32 sums
+                let tol = if image { 1e-9 } else { 1e-5 };
+                for (k, (g, w)) in got.iter().zip(&want).enumerate() {
+                    assert!(
+                        (g - w).abs() <= tol * (1.0 + w.abs()),
+                        "{what} {key}[{k}]: {g} vs lerobot's {w}"
+                    );
+                }
+            }
+            compared += 1;
+        }
+    }
+    assert!(compared >= 2 * 9 * 10, "{compared} stats compared");
     // LeRobot's file size limits: at a limit below one episode every episode opens new files, and
     // LeRobot's loader reads them as one dataset
     std::fs::create_dir_all(f.dir.join("two")).unwrap();

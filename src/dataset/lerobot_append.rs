@@ -559,6 +559,15 @@ pub fn write_augmented(
         })?;
         stats_of.insert("episode_index".into(), stats(&vec![vec![index as f64]; n]));
         stats_of.insert(
+            REPLACED.into(),
+            stats(
+                &a.replaced
+                    .iter()
+                    .map(|&r| vec![f64::from(u8::from(r))])
+                    .collect::<Vec<_>>(),
+            ),
+        );
+        stats_of.insert(
             "index".into(),
             stats(
                 &(0..n)

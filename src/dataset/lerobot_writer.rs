@@ -309,38 +309,117 @@ pub struct Stats {
     pub q99: Vec<f64>,
 }
 
-/// The quantile `q` of sorted values, linearly interpolated (numpy's default).
-fn quantile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let pos = q * (sorted.len() - 1) as f64;
-    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
-    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
+/// The number of equal bins of LeRobot's quantile histograms (`RunningQuantileStats`).
+const QUANTILE_BINS: usize = 5000;
+
+/// A column's quantiles as LeRobot estimates them (`RunningQuantileStats` over one batch): a
+/// histogram of [`QUANTILE_BINS`] equal bins from `min − 1e-10` to `max + 1e-10` (numpy's
+/// `linspace` edges and `histogram` bins: half-open, the last closed), and the `q`-quantile the
+/// point where the cumulative count reaches `q · n`, interpolated within its bin (the lower edge
+/// when that is the first bin). This is not numpy's `quantile`: LeRobot's q01 of [1, 2, 4] is the
+/// minimum, numpy's 1.02.
+struct QuantileHistogram {
+    edges: Vec<f64>,
+    cumulative: Vec<f64>,
 }
 
-/// Stats of rows (each of the same width), per column.
+impl QuantileHistogram {
+    fn of(col: &[f64], min: f64, max: f64) -> Self {
+        let n = QUANTILE_BINS;
+        let (lo, hi) = (min - 1e-10, max + 1e-10);
+        let step = (hi - lo) / n as f64;
+        let mut edges: Vec<f64> = (0..=n).map(|i| i as f64 * step + lo).collect();
+        edges[n] = hi;
+        let mut counts = vec![0u64; n];
+        for &x in col {
+            if !(lo..=hi).contains(&x) {
+                continue;
+            }
+            // the bin by arithmetic, then moved to where the edges' comparisons put it
+            let mut i = (((x - lo) / step) as usize).min(n - 1);
+            while i > 0 && x < edges[i] {
+                i -= 1;
+            }
+            while i + 1 < n && x >= edges[i + 1] {
+                i += 1;
+            }
+            counts[i] += 1;
+        }
+        let mut sum = 0.0;
+        let cumulative = counts
+            .iter()
+            .map(|&c| {
+                sum += c as f64;
+                sum
+            })
+            .collect();
+        QuantileHistogram { edges, cumulative }
+    }
+
+    fn quantile(&self, q: f64, count: f64) -> f64 {
+        let target = q * count;
+        // numpy's searchsorted (left): the first bin whose cumulative count reaches the target
+        let idx = self.cumulative.partition_point(|&c| c < target);
+        if idx == 0 {
+            return self.edges[0];
+        }
+        if idx >= self.cumulative.len() {
+            return self.edges[self.edges.len() - 1];
+        }
+        let before = self.cumulative[idx - 1];
+        let in_bin = self.cumulative[idx] - before;
+        if in_bin == 0.0 {
+            return self.edges[idx];
+        }
+        self.edges[idx] + (target - before) / in_bin * (self.edges[idx + 1] - self.edges[idx])
+    }
+}
+
+/// Stats of rows (each of the same width), per column, as LeRobot's `get_feature_stats` computes
+/// an episode's: min, max, mean, the population standard deviation (two-pass in f64, where LeRobot
+/// takes `E[x²] − E[x]²` in the data's float32), the count, and the quantiles of
+/// [`QuantileHistogram`] (of fewer than two rows: the mean, as LeRobot's `_compute_basic_stats`).
 pub fn stats(rows: &[Vec<f64>]) -> Stats {
     let width = rows.first().map_or(0, Vec::len);
     let mut s = Stats::default();
     for k in 0..width {
-        let mut col: Vec<f64> = rows.iter().map(|r| r[k]).collect();
-        let n = col.len() as f64;
-        let mean = col.iter().sum::<f64>() / n;
-        let var = col.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
-        col.sort_by(|a, b| a.total_cmp(b));
-        s.min.push(col[0]);
-        s.max.push(col[col.len() - 1]);
-        s.mean.push(mean);
-        s.std.push(var.sqrt());
-        s.q01.push(quantile(&col, 0.01));
-        s.q10.push(quantile(&col, 0.10));
-        s.q50.push(quantile(&col, 0.50));
-        s.q90.push(quantile(&col, 0.90));
-        s.q99.push(quantile(&col, 0.99));
+        let col: Vec<f64> = rows
+            .iter()
+            .map(|r| r.get(k).copied().unwrap_or(f64::NAN))
+            .collect();
+        s.push_column(&col, 1.0);
     }
     s.count = vec![rows.len() as u64];
     s
+}
+
+impl Stats {
+    /// Appends the stats of one column (see [`stats`]), each divided by `scale`.
+    fn push_column(&mut self, col: &[f64], scale: f64) {
+        let s = self;
+        let n = col.len() as f64;
+        let mean = col.iter().sum::<f64>() / n;
+        let var = col.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
+        let min = col.iter().copied().fold(f64::INFINITY, f64::min);
+        let max = col.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        s.min.push(min / scale);
+        s.max.push(max / scale);
+        s.mean.push(mean / scale);
+        s.std.push(var.sqrt() / scale);
+        let qs = [0.01, 0.10, 0.50, 0.90, 0.99];
+        let values: Vec<f64> = if col.len() < 2 {
+            vec![mean; qs.len()]
+        } else {
+            let h = QuantileHistogram::of(col, min, max);
+            qs.iter().map(|&q| h.quantile(q, n)).collect()
+        };
+        for (dst, v) in [&mut s.q01, &mut s.q10, &mut s.q50, &mut s.q90, &mut s.q99]
+            .into_iter()
+            .zip(values)
+        {
+            dst.push(v / scale);
+        }
+    }
 }
 
 /// The names of the stats, in LeRobot's order.
@@ -470,11 +549,15 @@ pub fn sample_indices(n: usize) -> Vec<usize> {
 
 /// Per-channel stats in [0, 1] of sampled frames, each downsampled as LeRobot's
 /// `auto_downsample_height_width` does (a frame of 300 px or more on its longer side is strided by
-/// `longer / 150`); `count` is the number of frames, as LeRobot counts it.
+/// `longer / 150`); `count` is the number of frames, as LeRobot counts it. Like LeRobot, the stats
+/// are taken of the stored values (0–255 colour, metres of depth) and then divided by 255 (colour),
+/// so the quantile histogram's bins fall where LeRobot's do.
 #[derive(Debug, Clone, Default)]
 pub struct ImageStatsBuilder {
     values: Vec<Vec<f32>>,
     frames: u64,
+    /// 255 for colour, 1 for depth.
+    scale: f64,
 }
 
 /// LeRobot's stride for a frame's stats (`auto_downsample_height_width`).
@@ -494,11 +577,12 @@ impl ImageStatsBuilder {
         let (w, h) = img.dimensions();
         let step = stats_stride(w, h);
         self.values.resize(3, Vec::new());
+        self.scale = 255.0;
         for y in (0..h).step_by(step) {
             for x in (0..w).step_by(step) {
                 let p = img.get_pixel(x, y).0;
                 for (v, x) in self.values.iter_mut().zip(p) {
-                    v.push(f32::from(x) / 255.0);
+                    v.push(f32::from(x));
                 }
             }
         }
@@ -509,6 +593,7 @@ impl ImageStatsBuilder {
     pub fn add_depth(&mut self, metres: &[f32], (w, h): (u32, u32)) {
         let step = stats_stride(w, h);
         self.values.resize(1, Vec::new());
+        self.scale = 1.0;
         for y in (0..h as usize).step_by(step) {
             for x in (0..w as usize).step_by(step) {
                 if let Some(&d) = metres.get(y * w as usize + x) {
@@ -526,15 +611,8 @@ impl ImageStatsBuilder {
         }
         let mut out = Stats::default();
         for ch in self.values {
-            let col: Vec<Vec<f64>> = ch.into_iter().map(|v| vec![f64::from(v)]).collect();
-            let s = stats(&col);
-            for name in STAT_NAMES {
-                if name != "count" {
-                    let mut v = out.get(name).unwrap_or_default();
-                    v.extend(s.get(name).unwrap_or_default());
-                    out.set(name, v);
-                }
-            }
+            let col: Vec<f64> = ch.into_iter().map(f64::from).collect();
+            out.push_column(&col, self.scale);
         }
         out.count = vec![self.frames];
         Some(out)
@@ -925,9 +1003,6 @@ pub struct DatasetWriter {
     frames: i64,
     episodes: Vec<EpisodeRow>,
     tasks: BTreeMap<String, i64>,
-    all_state: Vec<Vec<f64>>,
-    all_action: Vec<Vec<f64>>,
-    all_effort: Vec<Vec<f64>>,
 }
 
 struct EpisodeRow {
@@ -938,8 +1013,8 @@ struct EpisodeRow {
     data_file: (i64, i64),
     /// Per camera: its file and the episode's first second in it.
     videos: Vec<((i64, i64), f64)>,
-    state: Stats,
-    action: Stats,
+    /// The stats of every feature that is not a frame, in the data's column order.
+    vectors: Vec<(String, Stats)>,
     images: Vec<Stats>,
     depths: Vec<Stats>,
 }
@@ -1005,9 +1080,6 @@ impl DatasetWriter {
             frames: 0,
             episodes: Vec::new(),
             tasks: BTreeMap::new(),
-            all_state: Vec::new(),
-            all_action: Vec::new(),
-            all_effort: Vec::new(),
         })
     }
 
@@ -1166,7 +1238,35 @@ impl DatasetWriter {
                 self.data_file = next_file(self.data_file);
             }
         }
-        let (s64, a64) = (back(&state), back(&action));
+        // every feature's stats, as LeRobot computes an episode's (frames sampled below)
+        let scalars = |v: Vec<f64>| stats(&v.into_iter().map(|x| vec![x]).collect::<Vec<_>>());
+        let mut vectors = vec![
+            ("observation.state".to_string(), stats(&back(&state))),
+            ("action".to_string(), stats(&back(&action))),
+        ];
+        if self.options.effort {
+            vectors.push(("observation.effort".into(), stats(&back(&effort))));
+        }
+        vectors.push((
+            "timestamp".into(),
+            scalars((0..n).map(|t| f64::from((t as f64 / fps) as f32)).collect()),
+        ));
+        vectors.push((
+            "frame_index".into(),
+            scalars((0..n).map(|t| t as f64).collect()),
+        ));
+        vectors.push(("episode_index".into(), scalars(vec![index as f64; n])));
+        vectors.push((
+            "index".into(),
+            scalars((0..n).map(|t| (self.frames + t as i64) as f64).collect()),
+        ));
+        vectors.push(("task_index".into(), scalars(vec![task_index as f64; n])));
+        if self.options.provenance_column {
+            vectors.push((
+                "ropa.replaced".into(),
+                scalars(replaced.iter().map(|&r| f64::from(u8::from(r))).collect()),
+            ));
+        }
         self.episodes.push(EpisodeRow {
             index,
             task: task.to_string(),
@@ -1174,8 +1274,7 @@ impl DatasetWriter {
             from: self.frames,
             data_file,
             videos: spans,
-            state: stats(&s64),
-            action: stats(&a64),
+            vectors,
             images: image_stats
                 .into_iter()
                 .map(|b| b.finish().unwrap_or_default())
@@ -1185,11 +1284,6 @@ impl DatasetWriter {
                 .map(|b| b.finish().unwrap_or_default())
                 .collect(),
         });
-        self.all_state.extend(s64);
-        self.all_action.extend(a64);
-        if self.options.effort {
-            self.all_effort.extend(back(&effort));
-        }
         self.frames += n as i64;
         Ok(())
     }
@@ -1281,8 +1375,13 @@ impl DatasetWriter {
                 ),
             ));
         }
-        cols.extend(stat_cols("observation.state", false, &|e| &e.state));
-        cols.extend(stat_cols("action", false, &|e| &e.action));
+        let vector_keys: Vec<String> = ep
+            .first()
+            .map(|e| e.vectors.iter().map(|(k, _)| k.clone()).collect())
+            .unwrap_or_default();
+        for (i, key) in vector_keys.iter().enumerate() {
+            cols.extend(stat_cols(key, false, &|e| &e.vectors[i].1));
+        }
         for (c, (name, _, _)) in self.cameras.iter().enumerate() {
             cols.extend(stat_cols(
                 &format!("observation.images.{name}"),
@@ -1342,51 +1441,15 @@ impl DatasetWriter {
         )?;
         t.row_group(&refs)?;
         t.close()?;
-        // meta/stats.json
+        // meta/stats.json: the episodes' stats aggregated, as LeRobot aggregates them
         let total = self.frames;
-        let scalar_stats = |v: Vec<f64>| stats(&v.into_iter().map(|x| vec![x]).collect::<Vec<_>>());
         let mut all = serde_json::Map::new();
-        all.insert(
-            "observation.state".into(),
-            serde_json::to_value(stats(&self.all_state)).unwrap_or_default(),
-        );
-        all.insert(
-            "action".into(),
-            serde_json::to_value(stats(&self.all_action)).unwrap_or_default(),
-        );
-        if self.options.effort {
-            all.insert(
-                "observation.effort".into(),
-                serde_json::to_value(stats(&self.all_effort)).unwrap_or_default(),
-            );
-        }
-        let mut ts = Vec::new();
-        let mut fi = Vec::new();
-        let mut ei = Vec::new();
-        for e in &self.episodes {
-            for t in 0..e.length {
-                ts.push(f64::from((t as f64 / fps) as f32));
-                fi.push(t as f64);
-                ei.push(e.index as f64);
+        for (i, key) in vector_keys.iter().enumerate() {
+            let parts: Vec<&Stats> = self.episodes.iter().map(|e| &e.vectors[i].1).collect();
+            if let Some(s) = aggregate(&parts) {
+                all.insert(key.clone(), serde_json::to_value(s).unwrap_or_default());
             }
         }
-        all.insert(
-            "timestamp".into(),
-            serde_json::to_value(scalar_stats(ts)).unwrap_or_default(),
-        );
-        all.insert(
-            "frame_index".into(),
-            serde_json::to_value(scalar_stats(fi)).unwrap_or_default(),
-        );
-        all.insert(
-            "episode_index".into(),
-            serde_json::to_value(scalar_stats(ei)).unwrap_or_default(),
-        );
-        all.insert(
-            "index".into(),
-            serde_json::to_value(scalar_stats((0..total).map(|i| i as f64).collect()))
-                .unwrap_or_default(),
-        );
         for (c, (name, _, _)) in self.cameras.iter().enumerate() {
             // per channel, as LeRobot aggregates its episodes' image stats
             let parts: Vec<&Stats> = self.episodes.iter().map(|e| &e.images[c]).collect();
@@ -1503,4 +1566,148 @@ pub fn depth_feature(
         });
     }
     f
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every value within `tol` of lerobot's (absolute, scaled by the value's size).
+    fn close(got: &[f64], want: &[f64], tol: f64, what: &str) {
+        assert_eq!(got.len(), want.len(), "{what}");
+        for (k, (g, w)) in got.iter().zip(want).enumerate() {
+            assert!(
+                (g - w).abs() <= tol * (1.0 + w.abs()),
+                "{what}[{k}]: {g} vs lerobot's {w}"
+            );
+        }
+    }
+
+    /// Known answers: what lerobot 0.4.4's `get_feature_stats(a, axis=0, keepdims=False)` and
+    /// `aggregate_feature_stats` return for these arrays (its histogram quantiles, not numpy's).
+    #[test]
+    fn stats_and_their_aggregate_are_lerobots() {
+        let a = stats(&[vec![1.0, 10.0], vec![2.0, 20.0], vec![4.0, 40.0]]);
+        close(&a.min, &[1.0, 10.0], 0.0, "min");
+        close(&a.max, &[4.0, 40.0], 0.0, "max");
+        close(
+            &a.mean,
+            &[2.3333333333333335, 23.333333333333332],
+            1e-15,
+            "mean",
+        );
+        close(
+            &a.std,
+            &[1.2472191289246466, 12.472191289246476],
+            1e-14,
+            "std",
+        );
+        close(&a.q01, &[0.9999999999, 9.9999999999], 1e-12, "q01");
+        close(&a.q10, &[0.9999999999, 9.9999999999], 1e-12, "q10");
+        close(
+            &a.q50,
+            &[1.99989999996666, 19.998999999966664],
+            1e-12,
+            "q50",
+        );
+        close(
+            &a.q90,
+            &[3.9998200000999877, 39.99820000009999],
+            1e-12,
+            "q90",
+        );
+        close(&a.q99, &[3.999982000099999, 39.9998200001], 1e-12, "q99");
+        assert_eq!(a.count, vec![3]);
+        let b = stats(&[vec![8.0, -1.0], vec![16.0, -2.0]]);
+        let s = aggregate(&[&a, &b]).unwrap();
+        close(&s.min, &[1.0, -2.0], 0.0, "agg min");
+        close(&s.max, &[16.0, 40.0], 0.0, "agg max");
+        close(&s.mean, &[6.2, 13.4], 1e-15, "agg mean");
+        close(
+            &s.std,
+            &[5.455272678794342, 15.538339679644027],
+            1e-14,
+            "agg std",
+        );
+        close(&s.q01, &[3.7999999999, 5.1999999999], 1e-12, "agg q01");
+        close(
+            &s.q50,
+            &[4.399939999939996, 11.199399999939999],
+            1e-12,
+            "agg q50",
+        );
+        close(
+            &s.q90,
+            &[8.799764000099989, 23.598904000099992],
+            1e-12,
+            "agg q90",
+        );
+        close(
+            &s.q99,
+            &[8.799976400099998, 23.5998904001],
+            1e-12,
+            "agg q99",
+        );
+        assert_eq!(s.count, vec![5]);
+        // 1000 rows: sin(i)·i and (i mod 7)/2 (values on the bins' edges)
+        let rows: Vec<Vec<f64>> = (0..1000)
+            .map(|i| {
+                let x = f64::from(i);
+                vec![x.sin() * x, f64::from(i % 7) * 0.5]
+            })
+            .collect();
+        let s = stats(&rows);
+        close(&s.mean, &[-0.9272543941497324, 1.4985], 1e-12, "mean");
+        close(
+            &s.std,
+            &[407.6455105628772, 0.9993736788609154],
+            1e-12,
+            "std",
+        );
+        close(&s.q01, &[-895.1976226643874, -1e-10], 1e-12, "q01");
+        close(&s.q10, &[-561.6793638754152, -1e-10], 1e-12, "q10");
+        close(
+            &s.q50,
+            &[0.08389827503530492, 1.500297902097922],
+            1e-12,
+            "q50",
+        );
+        close(
+            &s.q90,
+            &[554.8988633673821, 2.999577464888704],
+            1e-12,
+            "q90",
+        );
+        close(
+            &s.q99,
+            &[898.0529680765546, 2.9999577465788705],
+            1e-12,
+            "q99",
+        );
+        // one row: the quantiles are the mean (lerobot's _compute_basic_stats)
+        let one = stats(&[vec![3.5]]);
+        assert_eq!((one.q01[0], one.q99[0], one.std[0]), (3.5, 3.5, 0.0));
+    }
+
+    /// Known answers: lerobot 0.4.4's `compute_stats.sample_indices(n)`.
+    #[test]
+    fn sampled_frames_are_lerobots() {
+        assert_eq!(sample_indices(1), vec![0]);
+        assert_eq!(sample_indices(7), (0..7).collect::<Vec<_>>());
+        assert_eq!(sample_indices(100), (0..100).collect::<Vec<_>>());
+        let s = sample_indices(101);
+        assert_eq!((s.len(), &s[97..]), (100, &[98, 99, 100][..]));
+        let s = sample_indices(1000);
+        assert_eq!(s.len(), 177);
+        assert_eq!(
+            (&s[..6], &s[174..]),
+            (&[0, 6, 11, 17, 23, 28][..], &[988, 993, 999][..])
+        );
+        let s = sample_indices(12345);
+        assert_eq!(s.len(), 1171);
+        assert_eq!(
+            (&s[..6], &s[1168..]),
+            (&[0, 11, 21, 32, 42, 53][..], &[12323, 12333, 12344][..])
+        );
+    }
 }

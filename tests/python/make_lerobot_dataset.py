@@ -5,6 +5,7 @@
         [--right-first] [--fps 10] [--task TEXT] [--effort] [--joint-names a,b,...]
     python make_lerobot_dataset.py dump ROOT OUT_DIR
     python make_lerobot_dataset.py act ROOT OUT_DIR     (two steps of LeRobot's ACT training, on CPU)
+    python make_lerobot_dataset.py stats ROOT           (the stats a dataset holds, as JSON)
 
 ``write`` makes a dataset with ``LeRobotDataset.create`` / ``add_frame`` / ``save_episode`` /
 ``finalize`` from the arrays ``twin_as_aloha.py`` writes (``qpos``, ``action``, ``effort`` (T, 14)
@@ -108,6 +109,25 @@ def dump(root, out):
     shutil.copy(os.path.join(root, "meta", "info.json"), os.path.join(out, "info.json"))
 
 
+def stats(root):
+    """Prints, as JSON, every episode's ``stats/<feature>/<stat>`` columns of ``meta/episodes`` and
+    ``meta/stats.json``, each value flattened to a list, read with pyarrow."""
+    import glob
+
+    import pyarrow.parquet as pq
+
+    def flat(v):
+        return [x for e in v for x in flat(e)] if isinstance(v, list) else [v]
+
+    episodes = []
+    for f in sorted(glob.glob(os.path.join(root, "meta", "episodes", "*", "*.parquet"))):
+        for row in pq.read_table(f).to_pylist():
+            episodes.append({k: flat(v) for k, v in row.items() if k.startswith("stats/")})
+    with open(os.path.join(root, "meta", "stats.json")) as f:
+        agg = {k: {s: flat(v) for s, v in st.items()} for k, st in json.load(f).items()}
+    print(json.dumps({"episodes": episodes, "stats": agg}))
+
+
 def act(root, out):
     """Two steps of LeRobot's own ACT training on the dataset (CPU, no pretrained backbone: nothing
     is downloaded); prints the training log's last line."""
@@ -149,9 +169,12 @@ def main():
     t = sub.add_parser("act")
     t.add_argument("root")
     t.add_argument("out")
+    sub.add_parser("stats").add_argument("root")
     a = p.parse_args()
     if a.cmd == "write":
         write(a)
+    elif a.cmd == "stats":
+        stats(a.root)
     elif a.cmd == "act":
         act(a.root, a.out)
     else:
