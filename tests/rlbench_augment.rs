@@ -484,6 +484,100 @@ fn peract2_folders_are_augmented_and_written_back_in_their_own_layout() {
         );
     }
     assert_eq!(files(&episodes).len(), before_resume.len());
+
+    // a task that takes the wrist camera too: it is mounted on the left arm's TCP where the record
+    // puts it, its frames are synthesised at the replaced steps only, and its extrinsics move with
+    // the arm (Pinocchio's forward kinematics of the written joints agree at every step)
+    let wrist_camera = "[[episode.cameras]]\nname = \"wrist_left\"\nimage = \"/wrist_left/rgb\"\ndepth = \"/wrist_left/depth\"\ncamera_info = \"/wrist_left/camera_info\"\noptical_frame = \"wrist_left_optical\"\n\n[perturb]";
+    std::fs::write(
+        dir.join("wrist.toml"),
+        folder_task.replace("[perturb]", wrist_camera),
+    )
+    .unwrap();
+    augment_in(&dir, "wrist.toml", "out-wrist");
+    let wrist_task = Task::load(&dir.join("wrist.toml")).unwrap();
+    let converted = dir.join(format!("out-wrist/converted/{NAME}.mcap"));
+    let meta = ropa::episode::EpisodeReader::open_joints(&converted, &wrist_task.file.episode)
+        .unwrap()
+        .meta()
+        .clone();
+    let mount = meta.cameras[1]
+        .mount
+        .as_ref()
+        .expect("wrist_left is mounted");
+    assert_eq!(
+        (meta.cameras[1].name.as_str(), mount.arm.as_str()),
+        ("wrist_left", "left")
+    );
+    // the script's mount in RLBench's axes, times the flip of its negative focal lengths (OpenCV)
+    let (c, s) = (0.3_f64.cos(), 0.3_f64.sin());
+    #[rustfmt::skip]
+    let want = nalgebra::Matrix4::new(
+        1.0, 0.0, 0.0, 0.0,
+        0.0, c, -s, 0.05,
+        0.0, s, c, -0.08,
+        0.0, 0.0, 0.0, 1.0,
+    ) * nalgebra::Matrix4::from_diagonal(&nalgebra::Vector4::new(-1.0, -1.0, 1.0, 1.0));
+    let got = mount.tcp_from_camera.to_homogeneous();
+    assert!((got - want).abs().max() < 1e-9, "{got} vs {want}");
+    let wrist_prov =
+        EpisodeProvenance::read(&dir.join(format!("out-wrist/provenance/{NAME}.json"))).unwrap();
+    let wrist_replaced: Vec<usize> = wrist_prov.replaced().map(|s| s.step).collect();
+    assert!(wrist_replaced.len() >= 5, "{wrist_replaced:?}");
+    let copy = dir.join("out-wrist/rlbench/lift_ball/all_variations/episodes/episode1");
+    let mut changed: BTreeSet<PathBuf> = BTreeSet::from(["low_dim_obs.pkl".into()]);
+    for &t in &wrist_replaced {
+        for cam in ["front", "wrist_left"] {
+            changed.insert(format!("{cam}_rgb/rgb_{t:04}.png").into());
+            changed.insert(format!("{cam}_depth/depth_{t:04}.png").into());
+        }
+    }
+    for f in &inputs {
+        let same = std::fs::read(input.join(f)).unwrap() == std::fs::read(copy.join(f)).unwrap();
+        assert_eq!(!same, changed.contains(f), "{}", f.display());
+    }
+    let augmented = read_episode(
+        &dir.join(format!("out-wrist/augmented/{NAME}.mcap")),
+        &wrist_task.file.episode,
+    )
+    .unwrap();
+    for &t in &wrist_replaced {
+        let rgb = rlbench::read_rgb(&copy.join(format!("wrist_left_rgb/rgb_{t:04}.png"))).unwrap();
+        assert_eq!(
+            rgb, augmented.steps[t].cameras[1].rgb,
+            "step {t}: the wrist frame"
+        );
+    }
+    let after = dump(&copy);
+    let key = "wrist_left_camera_extrinsics";
+    for t in 0..augmented.steps.len() {
+        let (a, b) = (&after["_observations"][t], &before["_observations"][t]);
+        if wrist_replaced.contains(&t) {
+            assert_ne!(
+                a["misc"][key], b["misc"][key],
+                "step {t}: the wrist camera moves"
+            );
+        } else {
+            assert_eq!(a, b, "step {t}");
+        }
+    }
+    let poses: Value = serde_json::from_str(&run(Command::new(&py)
+        .arg(script("twin_as_peract2.py"))
+        .arg("--check-poses")
+        .arg(&copy)
+        .arg(dir.join("twin/task.toml"))))
+    .unwrap();
+    assert!(poses["wrist_matrix"].as_f64().unwrap() < 1e-9, "{poses}");
+    assert!(poses["position_m"].as_f64().unwrap() < 1e-9, "{poses}");
+    let folder_prov: Value =
+        serde_json::from_str(&std::fs::read_to_string(copy.join("ropa_provenance.json")).unwrap())
+            .unwrap();
+    assert!(
+        folder_prov["written"]
+            .to_string()
+            .contains("wrist_left_camera_extrinsics: moved with the left arm's TCP"),
+        "{folder_prov}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -392,6 +392,7 @@ fn run_from_rlbench(args: &ConvertArgs) -> anyhow::Result<()> {
         fps: args.fps,
         cameras: args.cameras.clone(),
         layout,
+        ..EpisodeOptions::default()
     };
     let record = rlbench::read_record(&args.input)?;
     let (meta, config, chosen) = rlbench::episode_layout(&record, &options)?;

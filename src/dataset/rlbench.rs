@@ -562,13 +562,27 @@ impl RecordFile {
             ArmField::Action => format!("step {t}: misc.{side}_{}", field.key()),
             _ => format!("step {t}: {side}.{}", field.key()),
         };
-        // an array that two fields share would change both: refuse it
-        let target = self.array(t, side, field).ok_or_else(|| RlbenchError {
+        let target = self.array(t, side, field).cloned();
+        let fresh = self.patch(&name, target, values)?;
+        if let Some(Value::Array(a)) = self.slot(t, side, field) {
+            a.data = fresh;
+        }
+        Ok(())
+    }
+
+    /// Writes `values` over the bytes of the array `target` (named `name` in errors); returns its
+    /// new data. An array that two fields share would change both: it is refused.
+    fn patch(
+        &mut self,
+        name: &str,
+        target: Option<NdArray>,
+        values: &[f64],
+    ) -> Result<Vec<u8>, RlbenchError> {
+        let target = target.ok_or_else(|| RlbenchError {
             path: self.path.clone(),
             what: format!("{name}: not an array in this record"),
         })?;
-        let range = target.source.clone();
-        let shared = range.as_ref().is_some_and(|r| {
+        let shared = target.source.as_ref().is_some_and(|r| {
             self.value
                 .arrays()
                 .iter()
@@ -582,14 +596,32 @@ impl RecordFile {
                 format!("{name}: the array is shared with another field"),
             );
         }
-        let target = target.clone();
         pickle::patch(&mut self.bytes, &target, values)
             .or_else(|e| fail(&self.path, format!("{name}: {e}")))?;
-        let fresh = match &target.source {
+        Ok(match &target.source {
             Some(r) => self.bytes[r.clone()].to_vec(),
             None => target.data.clone(),
+        })
+    }
+
+    /// Gives the array `misc[key]` of step `t` new values (a wrist camera's
+    /// `<cam>_camera_extrinsics`), in its own dtype over its own bytes, like [`RecordFile::set`].
+    pub fn set_misc(&mut self, t: usize, key: &str, values: &[f64]) -> Result<(), RlbenchError> {
+        let name = format!("step {t}: misc.{key}");
+        let target = self
+            .value
+            .get("_observations")
+            .and_then(|o| o.as_seq()?.get(t)?.get("misc")?.get(key)?.as_array())
+            .cloned();
+        let fresh = self.patch(&name, target, values)?;
+        let slot = match self.value.get_mut("_observations") {
+            Some(Value::List(items) | Value::Tuple(items)) => items
+                .get_mut(t)
+                .and_then(|o| o.get_mut("misc"))
+                .and_then(|m| m.get_mut(key)),
+            _ => None,
         };
-        if let Some(Value::Array(a)) = self.slot(t, side, field) {
+        if let Some(Value::Array(a)) = slot {
             a.data = fresh;
         }
         Ok(())
@@ -906,6 +938,10 @@ pub struct EpisodeOptions {
     /// The `[episode]` table of a task: the episode takes its joint names, topics and cameras
     /// (in its order, `cameras` is then ignored). `None`: Panda names, `/<cam>/rgb` topics.
     pub layout: Option<EpisodeConfig>,
+    /// Cameras that move (wrist cameras) with the mount on their arm's TCP that explains their
+    /// recorded poses (fitted by `ropa augment`, which knows the arms): such a camera can be taken,
+    /// as a camera mounted on that arm. A moving camera without one is refused.
+    pub mounts: BTreeMap<String, crate::camera::Mount>,
 }
 
 impl Default for EpisodeOptions {
@@ -914,6 +950,7 @@ impl Default for EpisodeOptions {
             fps: 20.0,
             cameras: None,
             layout: None,
+            mounts: BTreeMap::new(),
         }
     }
 }
@@ -967,12 +1004,13 @@ pub fn episode_layout(
                         ),
                     );
                 };
-                if moves(c) {
+                if moves(c) && !options.mounts.contains_key(name) {
                     return fail(
                         &pkl,
                         format!(
-                            "camera `{name}` moves with the arm: ropa's episodes hold fixed cameras \
-                             (leave it out)"
+                            "camera `{name}` moves with the arm: `ropa augment` takes it as mounted \
+                             on its arm's TCP (fitted from the record), a conversion takes fixed \
+                             cameras only (leave it out)"
                         ),
                     );
                 }
@@ -1010,6 +1048,7 @@ pub fn episode_layout(
             optical_frame: format!("{name}_optical"),
         });
         cam.frame_id = camera_config.optical_frame.clone();
+        cam.mount = options.mounts.get(name).cloned();
         configs.push(camera_config);
         cameras.push(cam);
     }

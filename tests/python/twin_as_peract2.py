@@ -133,7 +133,17 @@ def read_twin(path, task):
     return [steps[t] for t in sorted(steps)], tf, goal
 
 
+def wrist_mount():
+    """The wrist_left camera's pose in the left TCP frame (RLBench's axes): 5 cm along y, 8 cm back
+    along z, turned 0.3 rad about x."""
+    c, s = np.cos(0.3), np.sin(0.3)
+    return np.array([[1, 0, 0, 0.0], [0, c, -s, 0.05], [0, s, c, -0.08], [0, 0, 0, 1]])
+
+
 def check_poses(episode_dir, task_path, task, arms):
+    """The worst disagreement, over every step, of the record's gripper poses (and the wrist_left
+    camera's extrinsics, when recorded: ``wrist_matrix``) with Pinocchio's forward kinematics of
+    the record's own joints."""
     with open(os.path.join(episode_dir, "low_dim_obs.pkl"), "rb") as f:
         record = pickle.load(f)
     worst = {"position_m": 0.0, "rotation_rad": 0.0, "matrix": 0.0, "steps": len(record._observations)}
@@ -151,6 +161,10 @@ def check_poses(episode_dir, task_path, task, arms):
             worst["position_m"] = max(worst["position_m"], float(np.linalg.norm(pose[:3] - fk[:3, 3])))
             worst["rotation_rad"] = max(worst["rotation_rad"], float(angle))
             worst["matrix"] = max(worst["matrix"], float(np.abs(np.asarray(data.gripper_matrix) - fk).max()))
+            if side == "left" and "wrist_left_camera_extrinsics" in o.misc:
+                e = np.asarray(o.misc["wrist_left_camera_extrinsics"])
+                w = float(np.abs(e - fk @ wrist_mount()).max())
+                worst["wrist_matrix"] = max(worst.get("wrist_matrix", 0.0), w)
     json.dump(worst, sys.stdout)
 
 
@@ -249,9 +263,7 @@ def main():
                 os.path.join(a.out, f"{name}_mask", f"mask_{t:04d}.png")
             )
         if a.wrist_camera:
-            c, s_ = np.cos(0.3), np.sin(0.3)
-            mount = np.array([[1, 0, 0, 0.0], [0, c, -s_, 0.05], [0, s_, c, -0.08], [0, 0, 0, 1]])
-            misc["wrist_left_camera_extrinsics"] = arms["left"].world_from_tcp(named_left) @ mount
+            misc["wrist_left_camera_extrinsics"] = arms["left"].world_from_tcp(named_left) @ wrist_mount()
             misc["wrist_left_camera_intrinsics"] = k
             misc["wrist_left_camera_near"] = NEAR_M
             misc["wrist_left_camera_far"] = NEAR_M + RANGE_M

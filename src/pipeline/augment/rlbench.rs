@@ -19,9 +19,13 @@
 //! the TCP's motion (`world_from_tip' = world_from_tcp(q') · world_from_tcp(q)⁻¹ · world_from_tip`,
 //! so whatever tip frame the simulator reports keeps its offset), and each task camera's RGB and
 //! depth PNG (depth in RLBench's 24-bit code at that step's near/far; invalid depth as the far code).
-//! Masks, the cameras the task does not use (the wrist cameras move, and ropa's episodes hold fixed
-//! cameras), touch forces and `task_low_dim_state` stay as recorded; `ropa_provenance.json` in the
-//! folder lists the replaced steps, the fields written and what was left as recorded.
+//! A task camera that moves (a wrist camera, `wrist_left`) is taken as mounted on the arm whose TCP
+//! times one fixed mount explains its recorded poses (fitted from the record, within
+//! [`MOUNT_TOLERANCE`]; else the episode is refused naming the camera): it is rendered and
+//! synthesised from where the new joints put it, and its `misc` `<cam>_camera_extrinsics` moves
+//! with its arm's TCP like the gripper pose. Masks, the cameras the task does not use, touch forces
+//! and `task_low_dim_state` stay as recorded; `ropa_provenance.json` in the folder lists the
+//! replaced steps, the fields written and what was left as recorded.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -32,7 +36,7 @@ use serde::Serialize;
 use super::output::Manifest;
 use super::records::EpisodeProvenance;
 use crate::dataset::rlbench::{self, ArmField, EpisodeOptions, ImageKind, RecordFile};
-use crate::episode::{DepthEncoding, EpisodeMeta, EpisodeReader, WriteOptions};
+use crate::episode::{DepthEncoding, EpisodeReader, WriteOptions};
 use crate::robot::mount::{fit_mount, fit_rigid_mount, rigid, TipFrom};
 use crate::robot::rig::Side;
 use crate::robot::{frame_pose, Pose, RobotData};
@@ -176,10 +180,30 @@ fn newer_than_folder(file: &Path, folder: &Path) -> bool {
 }
 
 fn convert_one(task: &Task, dir: &Path, s: &Source) -> anyhow::Result<PathBuf> {
+    let record = rlbench::read_record(&s.dir)?;
+    let mut fits = Fits::default();
+    fit_bases(task, &record, &mut fits);
+    // a task camera that moves is taken as mounted on its arm where the record says so
+    for cam in &task.file.episode.cameras {
+        let key = format!("camera_{}_mount", cam.name);
+        if let (Some(why), false) = (
+            fits.provenance.get(&key),
+            fits.mounts.contains_key(&cam.name),
+        ) {
+            anyhow::bail!(
+                "{}: camera `{}` moves, and not as a camera mounted on an arm's TCP (within {} mm / {} mrad): {why}; leave it out of [[episode.cameras]]",
+                s.dir.join("low_dim_obs.pkl").display(),
+                cam.name,
+                MOUNT_TOLERANCE.0 * 1e3,
+                MOUNT_TOLERANCE.1 * 1e3
+            );
+        }
+    }
     let options = EpisodeOptions {
         fps: task.rlbench_fps(),
         cameras: None,
         layout: Some(task.file.episode.clone()),
+        mounts: fits.mounts.clone(),
     };
     // 32FC1 metres: the decoded depth exactly
     let write_options = WriteOptions {
@@ -187,9 +211,9 @@ fn convert_one(task: &Task, dir: &Path, s: &Source) -> anyhow::Result<PathBuf> {
         static_transforms: true,
         ..WriteOptions::default()
     };
-    let record = rlbench::read_record(&s.dir)?;
     let (mut meta, config, chosen) = rlbench::episode_layout(&record, &options)?;
-    fit_bases(task, &record, &mut meta);
+    meta.tf_static.extend(fits.tf_static);
+    meta.provenance.extend(fits.provenance);
     let target = dir.join(&s.name);
     let policy = Policy {
         overwrite: true,
@@ -226,7 +250,7 @@ fn convert_one(task: &Task, dir: &Path, s: &Source) -> anyhow::Result<PathBuf> {
 /// each fitted base becomes a `/tf_static` transform `world → <rig.*.base_frame>` of the converted
 /// episode (so [`Task::rig_for`] takes it as a bag's base, checked against a configured one), and
 /// the fit, or why there is none, goes into its provenance (`<side>_base_fit`).
-fn fit_bases(task: &Task, record: &rlbench::Record, meta: &mut EpisodeMeta) {
+fn fit_bases(task: &Task, record: &rlbench::Record, meta: &mut Fits) {
     let world = task.file.episode.world_frame.clone();
     // each arm's TCP in the world at every step, where its base is known (fitted or configured)
     let mut world_tcp: [Option<Vec<Pose>>; 2] = [None, None];
@@ -315,6 +339,20 @@ fn fit_bases(task: &Task, record: &rlbench::Record, meta: &mut EpisodeMeta) {
     check_wrist_cameras(record, &world_tcp, meta);
 }
 
+/// What [`fit_bases`] finds in a record, for its converted episode: the bases' `/tf_static`
+/// transforms, provenance entries, and the mounts of the moving cameras that one fixed mount on an
+/// arm's TCP explains (within [`MOUNT_TOLERANCE`]).
+#[derive(Debug, Default)]
+struct Fits {
+    tf_static: BTreeMap<String, (String, nalgebra::Isometry3<f64>)>,
+    provenance: BTreeMap<String, String>,
+    mounts: BTreeMap<String, crate::camera::Mount>,
+}
+
+/// How far a moving camera's recorded poses may be from its arm's TCP times one fixed mount (metres,
+/// radians) for it to be taken as mounted there.
+const MOUNT_TOLERANCE: (f64, f64) = (2e-3, 5e-3);
+
 /// Each moving camera (a wrist camera) against forward kinematics: its recorded pose at every step
 /// should be its arm's TCP pose times one fixed mount. The arm is the one its name ends with
 /// (`_left`, `_right`), else the one that explains it best. The mount and the worst disagreement go
@@ -322,7 +360,7 @@ fn fit_bases(task: &Task, record: &rlbench::Record, meta: &mut EpisodeMeta) {
 fn check_wrist_cameras(
     record: &rlbench::Record,
     world_tcp: &[Option<Vec<Pose>>; 2],
-    meta: &mut EpisodeMeta,
+    meta: &mut Fits,
 ) {
     for (c, name) in record.cameras.iter().enumerate() {
         let first = record.steps[0].cameras[c].extrinsics;
@@ -355,6 +393,27 @@ fn check_wrist_cameras(
             .min_by(|a, b| a.1 .1.total_cmp(&b.1 .1));
         let text = match best {
             Some((side, (mount, dp, dr))) => {
+                if dp <= MOUNT_TOLERANCE.0 && dr <= MOUNT_TOLERANCE.1 {
+                    // ropa's camera has OpenCV axes: the record's pose times the intrinsics' flip
+                    let k = &record.steps[0].cameras[c].intrinsics;
+                    let flip = nalgebra::Matrix4::from_diagonal(&nalgebra::Vector4::new(
+                        k[(0, 0)].signum(),
+                        k[(1, 1)].signum(),
+                        1.0,
+                        1.0,
+                    ));
+                    let m = rigid(&(mount.to_homogeneous() * flip));
+                    meta.mounts.insert(
+                        name.clone(),
+                        crate::camera::Mount {
+                            arm: side.name().to_string(),
+                            tcp_from_camera: nalgebra::Isometry3::from_parts(
+                                m.translation,
+                                nalgebra::UnitQuaternion::from_rotation_matrix(&m.rotation),
+                            ),
+                        },
+                    );
+                }
                 // no "-0.0000" for a coordinate that rounds to zero
                 let t = mount
                     .translation
@@ -474,6 +533,8 @@ fn augmented_files(
             );
         }
         let new_q = task.joints.state_qs(&step)?;
+        // each arm's TCP motion from the recorded state to the replaced one
+        let mut motion = [Pose::identity(); 2];
         for (i, side) in Side::BOTH.into_iter().enumerate() {
             let name = side.name();
             let (arm, rec) = match side {
@@ -494,7 +555,8 @@ fn augmented_files(
             let before = model.world_from_tcp(&mut data[i], &state.original_q[i])?;
             let after = model.world_from_tcp(&mut data[i], &new_q[i])?;
             let tip = rlbench::gripper_pose(&rec.gripper_pose);
-            let moved = after * before.inverse() * tip;
+            motion[i] = after * before.inverse();
+            let moved = motion[i] * tip;
             file.set(
                 t,
                 name,
@@ -514,6 +576,13 @@ fn augmented_files(
                 .position(|n| n == &cam.name)
                 .with_context(|| format!("{}: no camera {}", s.dir.display(), cam.name))?;
             let clip = &record.steps[t].cameras[c];
+            // a wrist camera moves with its arm's TCP, as the gripper pose does
+            if let Some(m) = &cam.mount {
+                let i = usize::from(m.arm == Side::Right.name());
+                let e = motion[i].to_homogeneous() * clip.extrinsics;
+                let rows: Vec<f64> = (0..16).map(|k| e[(k / 4, k % 4)]).collect();
+                file.set_misc(t, &format!("{}_camera_extrinsics", cam.name), &rows)?;
+            }
             for (kind, bytes) in [
                 (ImageKind::Rgb, rlbench::rgb_png(&frame.rgb)),
                 (
@@ -548,7 +617,8 @@ fn augmented_files(
     let mut as_recorded = vec![
         "<cam>_mask/ frames".to_string(),
         "gripper_open, gripper_joint_positions, gripper_touch_forces, ignore_collisions".into(),
-        "task_low_dim_state, misc camera calibration".into(),
+        "task_low_dim_state, misc camera intrinsics, near and far, the fixed cameras' extrinsics"
+            .into(),
     ];
     if !others.is_empty() {
         as_recorded.push(format!(
@@ -560,17 +630,25 @@ fn augmented_files(
                 .join(", ")
         ));
     }
+    let mut written = vec![
+        "left/right joint_positions, joint_velocities, joint_forces: the augmented state (see README, \"velocities and efforts of a replaced state\")".to_string(),
+        "misc <side>_executed_demo_joint_position_action: the action label".into(),
+        "left/right gripper_pose, gripper_matrix: moved with the TCP".into(),
+        format!("{} rgb and depth frames: synthesised", names.join(", ")),
+    ];
+    for cam in cams.iter().filter(|c| c.mount.is_some()) {
+        written.push(format!(
+            "misc {}_camera_extrinsics: moved with the {} arm's TCP (a wrist camera)",
+            cam.name,
+            cam.mount.as_ref().map_or("", |m| m.arm.as_str())
+        ));
+    }
     let prov = FolderProvenance {
         source: s.dir.clone(),
         augmented: entry.augmented.clone(),
         provenance: entry.provenance.clone(),
         replaced_steps: replaced.keys().copied().collect(),
-        written: vec![
-            "left/right joint_positions, joint_velocities, joint_forces: the augmented state (see README, \"velocities and efforts of a replaced state\")".into(),
-            "misc <side>_executed_demo_joint_position_action: the action label".into(),
-            "left/right gripper_pose, gripper_matrix: moved with the TCP".into(),
-            format!("{} rgb and depth frames: synthesised", names.join(", ")),
-        ],
+        written,
         as_recorded,
     };
     files.insert(
