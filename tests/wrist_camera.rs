@@ -9,6 +9,10 @@
 //!   fixed camera placed there by the rig's forward kinematics;
 //! - `[output] format = "lerobot"` / `"aloha-hdf5"` for this MCAP input writes the MCAP outputs
 //!   converted (`DIR/lerobot`, `DIR/aloha`: the episode, then its copy).
+//! - that HDF5 file as an ALOHA HDF5 input, its wrist camera calibrated in the config (`mount =
+//!   "left"`, as `ropa convert` prints it): augmented with the mount, the wrist view synthesised at
+//!   the replaced states only and written back into the HDF5 copy's rows; and likewise as a LeRobot
+//!   input (the LeRobot dataset written above).
 
 // Test crate: a failed unwrap is a failed test.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
@@ -238,5 +242,113 @@ fn a_wrist_camera_is_read_augmented_and_rendered_from_its_arm() {
             assert!(info["features"].get("observation.images.wrist").is_some());
         }
     }
+
+    // an ALOHA HDF5 input with the wrist camera (the file the conversion above wrote, ropa's writer's
+    // raw frames), its calibration from the config (`mount = "left"`, the pose in the TCP frame, as
+    // `ropa convert` prints it): the converted episode has the mount, the wrist view is synthesised
+    // at the replaced states only, and the HDF5 copy holds the augmented frames, row for row
+    std::fs::create_dir_all(dir.join("h5")).unwrap();
+    std::fs::copy(
+        dir.join("out-aloha-hdf5/aloha/episode_0.hdf5"),
+        dir.join("h5/episode_0.hdf5"),
+    )
+    .unwrap();
+    let calibration = ropa::pipeline::to_aloha::calibration_toml(&back.meta.cameras);
+    assert!(calibration.contains("mount = \"left\""), "{calibration}");
+    // augments the dataset at `path` in `format` with that calibration into `out`: the converted
+    // episode `name` has the mount and the wrist view changes at the replaced states only; gives the
+    // config, the augmented episode and the wrist camera's index
+    let augment_as = |format: &str, fields: &str, path: &Path, out: &str, name: &str| {
+        let config = dir.join(format!("{out}.toml"));
+        std::fs::write(
+            &config,
+            std::fs::read_to_string(input.join("task.toml"))
+                .unwrap()
+                .replace(
+                    "path = \".\"",
+                    &format!(
+                        "path = {:?}\nformat = \"{format}\"{fields}",
+                        path.display().to_string()
+                    ),
+                )
+                + "\n"
+                + &calibration,
+        )
+        .unwrap();
+        let o = dir.join(out);
+        run(datasets::ropa()
+            .args(["augment", "--no-progress", "--config"])
+            .arg(&config)
+            .arg("--out")
+            .arg(&o));
+        let task = Task::load(&config).unwrap();
+        let read = |sub: &str| {
+            read_episode(&o.join(format!("{sub}/{name}.mcap")), &task.file.episode).unwrap()
+        };
+        let (aug, original) = (read("augmented"), read("converted"));
+        let w = aug
+            .meta
+            .cameras
+            .iter()
+            .position(|c| c.name == "wrist")
+            .unwrap();
+        let m = aug.meta.cameras[w].mount.as_ref().expect("mounted");
+        assert_eq!(m.arm, "left", "{format}");
+        assert!(
+            (m.tcp_from_camera.translation.vector - tcp_from_camera.translation.vector).norm()
+                < 1e-9,
+            "{format}"
+        );
+        let prov = EpisodeProvenance::read(&o.join(format!("provenance/{name}.json"))).unwrap();
+        let replaced: Vec<usize> = prov.replaced().map(|r| r.step).collect();
+        assert!(!replaced.is_empty(), "{format}");
+        for (t, (a, b)) in aug.steps.iter().zip(&original.steps).enumerate() {
+            assert_eq!(
+                a.cameras[w].rgb != b.cameras[w].rgb,
+                replaced.contains(&t),
+                "{format} step {t}: the wrist frame changes at the replaced states only"
+            );
+        }
+        (config, aug, w)
+    };
+    let (h5_config, aug, w) = augment_as(
+        "aloha-hdf5",
+        "\nfps = 10",
+        &dir.join("h5"),
+        "out-h5",
+        "episode_0",
+    );
+    run(datasets::ropa()
+        .args(["convert", "--config"])
+        .arg(&h5_config)
+        .arg("--in")
+        .arg(dir.join("out-h5/aloha/episode_1.hdf5"))
+        .arg("--out")
+        .arg(dir.join("h5-copy.mcap")));
+    let h5_task = Task::load(&h5_config).unwrap();
+    let copy = read_episode(&dir.join("h5-copy.mcap"), &h5_task.file.episode).unwrap();
+    for (t, (c, a)) in copy.steps.iter().zip(&aug.steps).enumerate() {
+        assert!(
+            c.cameras[w].rgb == a.cameras[w].rgb,
+            "step {t}: the copy's wrist row"
+        );
+    }
+
+    // the same as a LeRobot input (the dataset the conversion above wrote: the episode and its copy)
+    augment_as(
+        "lerobot",
+        "",
+        &dir.join("out-lerobot/lerobot"),
+        "out-lr",
+        "episode_000000",
+    );
+    let info: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("out-lr/lerobot/meta/info.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        info["total_episodes"], 4,
+        "the two episodes, then their copies"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
