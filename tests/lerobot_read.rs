@@ -491,19 +491,23 @@ fn mcap_episodes_written_as_lerobot_load_in_lerobot_and_read_back() {
         &twin_task.file.episode,
     )
     .unwrap();
-    for (root, flags) in [("rt-video", vec![]), ("rt-image", vec!["--image-mode"])] {
+    // LeRobot's defaults (AV1, yuv420p), image mode, and H.264 with full chroma (yuv444p), which keeps
+    // every frame ≥ 40 dB from the source where 4:2:0 cannot (beside the twin's task: its paths)
+    std::fs::write(
+        f.dir.join("twin/h264.toml"),
+        std::fs::read_to_string(f.dir.join("twin/task.toml")).unwrap()
+            + "\n[output]\nvideo_codec = \"h264\"\nvideo_pix_fmt = \"yuv444p\"\nvideo_crf = 12\n",
+    )
+    .unwrap();
+    for (root, config, flags) in [
+        ("rt-video", "twin/task.toml", vec![]),
+        ("rt-image", "twin/task.toml", vec!["--image-mode"]),
+        ("rt-h264", "twin/h264.toml", vec![]),
+    ] {
         let said = run(ropa()
             .current_dir(&f.dir)
             .args([
-                "convert",
-                "--config",
-                "twin/task.toml",
-                "--in",
-                "twin",
-                "--to",
-                "lerobot",
-                "--out",
-                root,
+                "convert", "--config", config, "--in", "twin", "--to", "lerobot", "--out", root,
             ])
             .args(&flags));
         assert!(
@@ -592,6 +596,17 @@ fn mcap_episodes_written_as_lerobot_load_in_lerobot_and_read_back() {
         assert!(vs_lerobot >= 40.0, "{root}: {vs_lerobot:.1} dB");
         if root == "rt-image" {
             assert!(vs_source.is_infinite(), "PNG frames are the source's");
+        }
+        if root == "rt-h264" {
+            let video = &info["features"]["observation.images.front"]["info"];
+            assert_eq!(
+                (&video["video.codec"], &video["video.pix_fmt"]),
+                (&serde_json::json!("h264"), &serde_json::json!("yuv444p"))
+            );
+            assert!(
+                vs_source >= 40.0,
+                "{root}: {vs_source:.1} dB from the source"
+            );
         }
     }
     // the stats LeRobot computes: LeRobot writes the same twin, and every stat of its meta/episodes

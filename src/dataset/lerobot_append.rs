@@ -65,7 +65,8 @@ pub struct Augmented<'a> {
 /// How new files are written.
 #[derive(Debug, Clone)]
 pub struct AppendOptions {
-    pub crf: u8,
+    /// The new colour videos' encoding.
+    pub codec: crate::dataset::lerobot_writer::VideoCodec,
     pub data_file_mb: f64,
     pub video_file_mb: f64,
 }
@@ -428,7 +429,7 @@ pub fn write_augmented(
             depth,
             (f.shape[1] as u32, f.shape[0] as u32),
             ds.info.fps,
-            append.crf,
+            append.codec,
             append.video_file_mb,
             first_new(&out.join("videos").join(key.as_str())),
             Box::new(ds_path),

@@ -635,8 +635,8 @@ pub struct WriteOptions {
     /// Write each camera's depth as `observation.images.<cam>_depth`, as LeRobot ≥ 0.6 does (12-bit
     /// log-quantised HEVC, or TIFF in image mode). LeRobot 0.4 cannot load such a dataset.
     pub depth: bool,
-    /// The AV1 encoder's constant rate factor (LeRobot's default: 30; lower is better and larger).
-    pub crf: u8,
+    /// The colour videos' encoding (LeRobot's default: AV1, yuv420p, crf 30).
+    pub codec: VideoCodec,
     /// A data file is closed once it holds this many MB (LeRobot's default: 100).
     pub data_file_mb: f64,
     /// A video file is closed once it holds this many MB (LeRobot's default: 200).
@@ -660,8 +660,129 @@ pub fn chunk_file((c, f): (i64, i64), ext: &str) -> String {
     format!("chunk-{c:03}/file-{f:03}.{ext}")
 }
 
-/// One video file being encoded: raw RGB frames into ffmpeg's stdin, at LeRobot's defaults
-/// (libsvtav1, yuv420p, a keyframe every 2 frames, preset 12) and the given rate factor. The
+/// A colour video's codec, chroma and rate factor: LeRobot's default ([`VideoCodec::LEROBOT`]) is
+/// AV1 (libsvtav1, which encodes 4:2:0 only, preset 12) at crf 30; LeRobot also writes H.264
+/// (libx264) and HEVC (libx265), which can keep full chroma (`yuv444p`). Always a keyframe every 2
+/// frames, as LeRobot's `g = 2`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct VideoCodec {
+    pub codec: Codec,
+    /// `yuv444p` (full chroma) instead of `yuv420p`.
+    pub yuv444: bool,
+    pub crf: u8,
+}
+
+/// The codecs LeRobot writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Codec {
+    Av1,
+    H264,
+    Hevc,
+}
+
+impl VideoCodec {
+    /// LeRobot's defaults.
+    pub const LEROBOT: VideoCodec = VideoCodec {
+        codec: Codec::Av1,
+        yuv444: false,
+        crf: 30,
+    };
+
+    /// From `[output] video_codec` / `video_pix_fmt` / `video_crf` (`None`: LeRobot's); `Err` says
+    /// what is wrong with which.
+    pub fn from_config(
+        codec: Option<&str>,
+        pix_fmt: Option<&str>,
+        crf: Option<u8>,
+    ) -> Result<Self, String> {
+        let c = match codec.unwrap_or("av1") {
+            "av1" => Codec::Av1,
+            "h264" => Codec::H264,
+            "hevc" => Codec::Hevc,
+            other => {
+                return Err(format!(
+                    "output.video_codec = {other:?}: \"av1\", \"h264\" or \"hevc\" expected"
+                ))
+            }
+        };
+        let yuv444 = match pix_fmt.unwrap_or("yuv420p") {
+            "yuv420p" => false,
+            "yuv444p" if c != Codec::Av1 => true,
+            "yuv444p" => return Err("output.video_pix_fmt = \"yuv444p\": the AV1 encoder (libsvtav1) encodes yuv420p only; set video_codec = \"h264\" or \"hevc\"".into()),
+            other => {
+                return Err(format!(
+                    "output.video_pix_fmt = {other:?}: \"yuv420p\" or \"yuv444p\" expected"
+                ))
+            }
+        };
+        let max = if c == Codec::Av1 { 63 } else { 51 };
+        let crf = crf.unwrap_or(if c == Codec::Av1 { 30 } else { 23 });
+        if crf > max {
+            return Err(format!(
+                "output.video_crf = {crf}: 0..={max} expected for this codec"
+            ));
+        }
+        Ok(VideoCodec {
+            codec: c,
+            yuv444,
+            crf,
+        })
+    }
+
+    /// `video.codec` in LeRobot's `info.json`.
+    pub fn name(&self) -> &'static str {
+        match self.codec {
+            Codec::Av1 => "av1",
+            Codec::H264 => "h264",
+            Codec::Hevc => "hevc",
+        }
+    }
+
+    /// `video.pix_fmt`.
+    pub fn pix_fmt(&self) -> &'static str {
+        if self.yuv444 {
+            "yuv444p"
+        } else {
+            "yuv420p"
+        }
+    }
+
+    /// Why frames of `w × h` cannot be encoded, if they cannot.
+    pub fn refuses(&self, (w, h): (u32, u32)) -> Option<String> {
+        match self.codec {
+            Codec::Av1 if w < 64 || h < 64 => Some(format!(
+                "{w}x{h} frames: the AV1 encoder (libsvtav1) needs at least 64x64 (write image mode, or another video_codec)"
+            )),
+            _ if !self.yuv444 && (w % 2 == 1 || h % 2 == 1) => Some(format!(
+                "{w}x{h} frames: yuv420p needs an even width and height"
+            )),
+            _ => None,
+        }
+    }
+
+    /// ffmpeg's encoder arguments.
+    fn args(&self) -> Vec<String> {
+        let mut a: Vec<String> = match self.codec {
+            Codec::Av1 => vec!["-c:v".into(), "libsvtav1".into()],
+            Codec::H264 => vec!["-c:v".into(), "libx264".into()],
+            Codec::Hevc => vec![
+                "-c:v".into(),
+                "libx265".into(),
+                "-x265-params".into(),
+                "log-level=error".into(),
+            ],
+        };
+        a.extend(["-pix_fmt", self.pix_fmt(), "-g", "2", "-crf"].map(String::from));
+        a.push(self.crf.to_string());
+        if self.codec == Codec::Av1 {
+            a.extend(["-preset", "12"].map(String::from));
+        }
+        a
+    }
+}
+
+/// One video file being encoded: raw RGB frames into ffmpeg's stdin, in the given
+/// [`VideoCodec`] (LeRobot's defaults: libsvtav1, yuv420p, a keyframe every 2 frames, preset 12). The
 /// encoder's log is a file beside the video (never a pipe that could block it), removed once the
 /// video is finished.
 pub struct VideoEncoder {
@@ -677,9 +798,9 @@ impl VideoEncoder {
         key: &str,
         size: (u32, u32),
         fps: f64,
-        crf: u8,
+        codec: VideoCodec,
     ) -> Result<Self, LerobotError> {
-        Self::spawn_as(path, key, size, fps, crf, false)
+        Self::spawn_as(path, key, size, fps, codec, false)
     }
 
     /// A depth video: 12-bit `gray12le` codes (see [`super::lerobot_depth`]), libx265 lossless.
@@ -689,7 +810,7 @@ impl VideoEncoder {
         size: (u32, u32),
         fps: f64,
     ) -> Result<Self, LerobotError> {
-        Self::spawn_as(path, key, size, fps, 0, true)
+        Self::spawn_as(path, key, size, fps, VideoCodec::LEROBOT, true)
     }
 
     fn spawn_as(
@@ -697,15 +818,11 @@ impl VideoEncoder {
         key: &str,
         (w, h): (u32, u32),
         fps: f64,
-        crf: u8,
+        video: VideoCodec,
         depth: bool,
     ) -> Result<Self, LerobotError> {
-        if !depth && (w < 64 || h < 64) {
-            return fail(
-                path,
-                key,
-                format!("{w}x{h} frames: the AV1 encoder (libsvtav1) needs at least 64x64 (write image mode instead)"),
-            );
+        if let Some(why) = video.refuses((w, h)).filter(|_| !depth) {
+            return fail(path, key, why);
         }
         if let Some(p) = path.parent() {
             std::fs::create_dir_all(p).or_else(|e| fail(p, "", e.to_string()))?;
@@ -714,12 +831,11 @@ impl VideoEncoder {
             ".{}.ffmpeg.log",
             path.file_name().unwrap_or_default().to_string_lossy()
         ));
-        let crf = crf.to_string();
-        let (input, codec): (&str, Vec<&str>) = if depth {
+        let (input, codec): (&str, Vec<String>) = if depth {
             // LeRobot ≥ 0.6's depth streams: 12-bit codes, HEVC lossless on them
             (
                 "gray12le",
-                vec![
+                [
                     "-c:v",
                     "libx265",
                     "-pix_fmt",
@@ -728,24 +844,12 @@ impl VideoEncoder {
                     "2",
                     "-x265-params",
                     "lossless=1:log-level=error",
-                ],
+                ]
+                .map(String::from)
+                .to_vec(),
             )
         } else {
-            (
-                "rgb24",
-                vec![
-                    "-c:v",
-                    "libsvtav1",
-                    "-pix_fmt",
-                    "yuv420p",
-                    "-g",
-                    "2",
-                    "-crf",
-                    &crf,
-                    "-preset",
-                    "12",
-                ],
-            )
+            ("rgb24", video.args())
         };
         let child = Command::new("ffmpeg")
             .args([
@@ -855,7 +959,7 @@ pub struct VideoFiles {
     depth: bool,
     size: (u32, u32),
     fps: f64,
-    crf: u8,
+    codec: VideoCodec,
     limit_bytes: f64,
     path_of: Box<dyn Fn((i64, i64)) -> PathBuf>,
     file: (i64, i64),
@@ -872,7 +976,7 @@ impl VideoFiles {
         depth: bool,
         size: (u32, u32),
         fps: f64,
-        crf: u8,
+        codec: VideoCodec,
         limit_mb: f64,
         first: (i64, i64),
         path_of: Box<dyn Fn((i64, i64)) -> PathBuf>,
@@ -882,7 +986,7 @@ impl VideoFiles {
             depth,
             size,
             fps,
-            crf,
+            codec,
             limit_bytes: limit_mb * 1e6,
             path_of,
             file: first,
@@ -898,7 +1002,7 @@ impl VideoFiles {
         let e = if self.depth {
             VideoEncoder::spawn_depth(&tmp, &self.key, self.size, self.fps)?
         } else {
-            VideoEncoder::spawn(&tmp, &self.key, self.size, self.fps, self.crf)?
+            VideoEncoder::spawn(&tmp, &self.key, self.size, self.fps, self.codec)?
         };
         self.episode = Some((e, tmp));
         Ok(())
@@ -1034,12 +1138,8 @@ impl DatasetWriter {
         if options.video {
             for (name, w, h) in &cameras {
                 let key = format!("observation.images.{name}");
-                if *w < 64 || *h < 64 {
-                    return fail(
-                        root,
-                        &key,
-                        format!("{w}x{h} frames: the AV1 encoder (libsvtav1) needs at least 64x64 (write image mode instead)"),
-                    );
+                if let Some(why) = options.codec.refuses((*w, *h)) {
+                    return fail(root, &key, why);
                 }
                 let dir = root.join("videos").join(&key);
                 videos.push(VideoFiles::new(
@@ -1047,7 +1147,7 @@ impl DatasetWriter {
                     false,
                     (*w, *h),
                     options.fps,
-                    options.crf,
+                    options.codec,
                     options.video_file_mb,
                     (0, 0),
                     Box::new(move |f| dir.join(chunk_file(f, "mp4"))),
@@ -1062,7 +1162,7 @@ impl DatasetWriter {
                         true,
                         (*w, *h),
                         options.fps,
-                        0,
+                        VideoCodec::LEROBOT,
                         options.video_file_mb,
                         (0, 0),
                         Box::new(move |f| dir.join(chunk_file(f, "mp4"))),
@@ -1486,7 +1586,7 @@ impl DatasetWriter {
             });
             if self.options.video {
                 f["info"] = serde_json::json!({
-                    "video.height": h, "video.width": w, "video.codec": "av1", "video.pix_fmt": "yuv420p",
+                    "video.height": h, "video.width": w, "video.codec": self.options.codec.name(), "video.pix_fmt": self.options.codec.pix_fmt(),
                     "video.is_depth_map": false, "video.fps": fps, "video.channels": 3, "has_audio": false
                 });
             }
@@ -1687,6 +1787,27 @@ mod tests {
         // one row: the quantiles are the mean (lerobot's _compute_basic_stats)
         let one = stats(&[vec![3.5]]);
         assert_eq!((one.q01[0], one.q99[0], one.std[0]), (3.5, 3.5, 0.0));
+    }
+
+    #[test]
+    fn video_codecs_are_checked_and_spelt_as_lerobot_spells_them() {
+        let d = VideoCodec::from_config(None, None, None).unwrap();
+        assert_eq!(d, VideoCodec::LEROBOT);
+        assert_eq!((d.name(), d.pix_fmt()), ("av1", "yuv420p"));
+        let h = VideoCodec::from_config(Some("h264"), Some("yuv444p"), None).unwrap();
+        assert_eq!((h.name(), h.pix_fmt(), h.crf), ("h264", "yuv444p", 23));
+        assert!(h.refuses((63, 48)).is_none(), "4:4:4 takes odd sizes");
+        assert!(d.refuses((63, 64)).unwrap().contains("64x64"));
+        for (codec, pix, crf, says) in [
+            (Some("av1"), Some("yuv444p"), None, "yuv420p only"),
+            (Some("vp9"), None, None, "video_codec"),
+            (Some("hevc"), Some("rgb24"), None, "video_pix_fmt"),
+            (Some("hevc"), None, Some(52), "0..=51"),
+            (None, None, Some(64), "0..=63"),
+        ] {
+            let e = VideoCodec::from_config(codec, pix, crf).unwrap_err();
+            assert!(e.contains(says), "{e}");
+        }
     }
 
     /// Known answers: lerobot 0.4.4's `compute_stats.sample_indices(n)`.

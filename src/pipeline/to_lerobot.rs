@@ -140,7 +140,7 @@ pub fn mcaps_to_lerobot(
                 effort,
                 provenance_column: replaced.is_some(),
                 depth: task.file.output.lerobot_depth.unwrap_or(false),
-                crf: task.file.output.video_crf.unwrap_or(30),
+                codec: task.file.output.video_codec()?,
                 data_file_mb: task.file.output.data_file_mb(),
                 video_file_mb: task.file.output.video_file_mb(),
             },

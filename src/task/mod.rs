@@ -108,9 +108,14 @@ pub struct OutputConfig {
     /// The format of the written dataset (default: the input's). `mcap`: the MCAP outputs only
     /// (`DIR/original`, `DIR/augmented`), nothing written back in the input's format.
     pub format: Option<DatasetFormat>,
-    /// LeRobot output: the AV1 encoder's constant rate factor, 0..=63 (default 30, LeRobot's; lower
-    /// keeps more of the frames and makes larger videos).
+    /// LeRobot output: the encoder's constant rate factor, 0..=63 for AV1 (default 30, LeRobot's),
+    /// 0..=51 for H.264 / HEVC (default 23); lower keeps more of the frames and makes larger videos.
     pub video_crf: Option<u8>,
+    /// LeRobot output: the colour videos' codec, `"av1"` (default, LeRobot's), `"h264"` or `"hevc"`.
+    pub video_codec: Option<String>,
+    /// LeRobot output: `"yuv420p"` (default, LeRobot's) or `"yuv444p"` (full chroma: H.264 / HEVC
+    /// only; frames keep ≥ 40 dB where 4:2:0 cannot).
+    pub video_pix_fmt: Option<String>,
     /// LeRobot output: a data file is closed at this size and the next episode starts a new one
     /// (MB; default 100, LeRobot's `data_files_size_in_mb`).
     pub data_files_size_in_mb: Option<f64>,
@@ -123,6 +128,16 @@ pub struct OutputConfig {
 }
 
 impl OutputConfig {
+    /// The LeRobot colour videos' encoding (`video_codec`, `video_pix_fmt`, `video_crf`).
+    pub fn video_codec(&self) -> anyhow::Result<crate::dataset::lerobot_writer::VideoCodec> {
+        crate::dataset::lerobot_writer::VideoCodec::from_config(
+            self.video_codec.as_deref(),
+            self.video_pix_fmt.as_deref(),
+            self.video_crf,
+        )
+        .map_err(|e| anyhow::anyhow!(e))
+    }
+
     /// LeRobot's data file limit (MB).
     pub fn data_file_mb(&self) -> f64 {
         self.data_files_size_in_mb.unwrap_or(100.0)
@@ -289,11 +304,7 @@ impl Task {
                 return Err(bad(format!("dataset.fps = {fps}: 0 < fps ≤ 10000 expected")).into());
             }
         }
-        if let Some(crf) = file.output.video_crf {
-            if crf > 63 {
-                return Err(bad(format!("output.video_crf = {crf}: 0..=63 expected")).into());
-            }
-        }
+        file.output.video_codec().map_err(|e| bad(e.to_string()))?;
         for (name, v) in [
             ("data_files_size_in_mb", file.output.data_files_size_in_mb),
             ("video_files_size_in_mb", file.output.video_files_size_in_mb),

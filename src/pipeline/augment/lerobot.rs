@@ -230,7 +230,7 @@ pub fn export(
         &keys,
         copies,
         &AppendOptions {
-            crf: task.file.output.video_crf.unwrap_or(30),
+            codec: task.file.output.video_codec()?,
             data_file_mb: task.file.output.data_file_mb(),
             video_file_mb: task.file.output.video_file_mb(),
         },
