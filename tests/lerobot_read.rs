@@ -736,6 +736,34 @@ fn mcap_episodes_written_as_lerobot_load_in_lerobot_and_read_back() {
         }
     }
     assert!(compared >= 2 * 9 * 10, "{compared} stats compared");
+    // augmenting the H.264 dataset: the copies' videos take the input's own encoding (the task names
+    // none), so that the feature does not mix codecs across its files
+    let config = f.config("rt-h264", "rt-h264-aug.toml", false);
+    run(ropa()
+        .current_dir(&f.dir)
+        .args(["augment", "--no-progress", "--out", "aug-h264", "--config"])
+        .arg(&config));
+    let probe = |file: &str| {
+        run(Command::new("ffprobe")
+            .args(["-v", "error", "-select_streams", "v:0"])
+            .args([
+                "-show_entries",
+                "stream=codec_name,pix_fmt",
+                "-of",
+                "csv=p=0",
+            ])
+            .arg(f.dir.join(file)))
+    };
+    let video = "videos/observation.images.front/chunk-000";
+    assert_eq!(
+        probe(&format!("rt-h264/{video}/file-000.mp4")).trim(),
+        "h264,yuv444p"
+    );
+    assert_eq!(
+        probe(&format!("aug-h264/lerobot/{video}/file-001.mp4")).trim(),
+        "h264,yuv444p",
+        "the copies' video"
+    );
     // LeRobot's file size limits: at a limit below one episode every episode opens new files, and
     // LeRobot's loader reads them as one dataset
     std::fs::create_dir_all(f.dir.join("two")).unwrap();

@@ -230,7 +230,7 @@ pub fn export(
         &keys,
         copies,
         &AppendOptions {
-            codec: task.file.output.video_codec()?,
+            codec: copies_codec(task, &ds, &keys)?,
             data_file_mb: task.file.output.data_file_mb(),
             video_file_mb: task.file.output.video_file_mb(),
         },
@@ -267,4 +267,33 @@ pub fn export(
         return Err(e);
     }
     Ok(Vec::new())
+}
+
+/// The copies' colour videos: the task's `[output]` encoding when it names a codec or chroma, else
+/// the input's own (`video.codec` / `video.pix_fmt` of the task cameras' video features, where ropa
+/// writes that encoding), so that no feature mixes codecs across its files; else LeRobot's.
+fn copies_codec(
+    task: &Task,
+    ds: &Dataset,
+    keys: &[String],
+) -> anyhow::Result<crate::dataset::lerobot_writer::VideoCodec> {
+    let out = &task.file.output;
+    if out.video_codec.is_some() || out.video_pix_fmt.is_some() {
+        return out.video_codec();
+    }
+    let own = keys
+        .iter()
+        .filter_map(|k| ds.info.features.get(k.as_str())?.info.as_ref())
+        .find_map(|i| {
+            crate::dataset::lerobot_writer::VideoCodec::from_config(
+                i.get("video.codec")?.as_str(),
+                i.get("video.pix_fmt").and_then(|p| p.as_str()),
+                out.video_crf,
+            )
+            .ok()
+        });
+    match own {
+        Some(c) => Ok(c),
+        None => out.video_codec(),
+    }
 }
