@@ -153,10 +153,12 @@ fn kept_metadata(
         .unwrap_or_default()
 }
 
-/// Copies data file `from` to `to` row group for row group, adding `ropa.replaced` = 0 when it has
-/// no such column.
-fn rewrite_data_file(from: &Path, to: &Path) -> Result<(), LerobotError> {
-    let reader = pr::open(from)?;
+/// The schema of data file `path` (open in `reader`) with a `ropa.replaced` column, and whether it
+/// had one already.
+fn schema_with_replaced(
+    path: &Path,
+    reader: &parquet::file::reader::SerializedFileReader<std::fs::File>,
+) -> Result<(parquet::schema::types::TypePtr, bool), LerobotError> {
     let schema = reader.metadata().file_metadata().schema_descr_ptr();
     let has = schema
         .root_schema()
@@ -166,9 +168,17 @@ fn rewrite_data_file(from: &Path, to: &Path) -> Result<(), LerobotError> {
     let added = if has {
         Vec::new()
     } else {
-        vec![pr::int64_field(REPLACED).or_else(|e| fail(from, REPLACED, e.to_string()))?]
+        vec![pr::int64_field(REPLACED).or_else(|e| fail(path, REPLACED, e.to_string()))?]
     };
-    let new_schema = pr::schema_with(&schema, added).or_else(|e| fail(from, "", e.to_string()))?;
+    let schema = pr::schema_with(&schema, added).or_else(|e| fail(path, "", e.to_string()))?;
+    Ok((schema, has))
+}
+
+/// Copies data file `from` to `to` row group for row group, adding `ropa.replaced` = 0 when it has
+/// no such column.
+fn rewrite_data_file(from: &Path, to: &Path) -> Result<(), LerobotError> {
+    let reader = pr::open(from)?;
+    let (new_schema, has) = schema_with_replaced(from, &reader)?;
     let mut w = pr::RowsWriter::create(to, new_schema, kept_metadata(&reader))?;
     for g in 0..reader.num_row_groups() {
         let mut rows = pr::read_row_group(from, &reader, g)?;
@@ -467,22 +477,8 @@ pub fn write_augmented(
             return fail(&ds.root, "", "no episodes");
         };
         let reader = pr::open(&p)?;
-        let schema = reader.metadata().file_metadata().schema_descr_ptr();
-        let has = schema
-            .root_schema()
-            .get_fields()
-            .iter()
-            .any(|f| f.name() == REPLACED);
-        let added = if has {
-            Vec::new()
-        } else {
-            vec![pr::int64_field(REPLACED).or_else(|e| fail(&p, REPLACED, e.to_string()))?]
-        };
-        (
-            pr::schema_with(&schema, added).or_else(|e| fail(&p, "", e.to_string()))?,
-            kept_metadata(&reader),
-            has,
-        )
+        let (schema, has) = schema_with_replaced(&p, &reader)?;
+        (schema, kept_metadata(&reader), has)
     };
     for (j, mut a) in episodes.into_iter().enumerate() {
         let index = first_index + j as i64;
