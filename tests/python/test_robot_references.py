@@ -1,6 +1,7 @@
 """The robot model's reference data stays honest:
 - the committed Pinocchio fixtures are what the committed script produces with the pinned Pinocchio;
-- the shipped URDFs are what assets/robots/*/generate.py write;
+- the shipped URDFs (primitive and meshed) are what assets/robots/*/generate.py write, and each script
+  writes nothing else;
 - the Panda URDFs equal an independent product of Franka's modified-DH table (and Franka's documented
   robot-state example), the ViperX 300 URDF equals Trossen's published product of exponentials;
 - the `ropa robot` CLI agrees with Pinocchio, called here directly, on random states.
@@ -35,12 +36,13 @@ def test_pinocchio_fixtures_are_reproducible(tmp_path):
 
 
 @pytest.mark.parametrize("robot, files", [
-    ("ur5", ("ur5.urdf", "ur5_arm.urdf")),
-    ("panda", ("panda.urdf", "panda_arm.urdf")),
-    ("viperx300", ("vx300s.urdf", "vx300s_arm.urdf")),
+    ("ur5", ("ur5.urdf", "ur5_arm.urdf", "ur5_meshes.urdf")),
+    ("panda", ("panda.urdf", "panda_arm.urdf", "panda_meshes.urdf")),
+    ("viperx300", ("vx300s.urdf", "vx300s_arm.urdf", "vx300s_meshes.urdf")),
 ])
 def test_shipped_urdfs_match_generator(tmp_path, robot, files):
     subprocess.run([sys.executable, str(ROOT / f"assets/robots/{robot}/generate.py"), "--out", str(tmp_path)], check=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(files)
     for name in files:
         assert (tmp_path / name).read_text() == (ROOT / f"assets/robots/{robot}" / name).read_text(), name
 

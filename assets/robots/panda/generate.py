@@ -2,8 +2,9 @@
 """Writes the Franka Emika Panda (7 DoF, + Franka Hand) URDFs shipped with ropa from published parameters.
 
 Run from anywhere:  python3 assets/robots/panda/generate.py  [--out DIR]
-It (re)writes panda.urdf (arm + Franka Hand, with a `tcp` frame) and panda_arm.urdf (the bare arm up to
-the flange `panda_link8`). A test checks that the committed files equal this script's output.
+It (re)writes panda.urdf (arm + Franka Hand, with a `tcp` frame), panda_arm.urdf (the bare arm up to
+the flange `panda_link8`) and panda_meshes.urdf (panda.urdf with mesh visuals, below). A test checks
+that the committed files equal this script's output.
 Standard library only.
 
 Sources (every number below comes from one of these; nothing is fitted here):
@@ -38,6 +39,15 @@ URDF joint origins follow from the modified DH table: the frame of link i is
 Rx(alpha_i) Tx(a_i) Rz(theta_i) Tz(d_i) in link i-1, i.e. origin xyz = (a, -sin(alpha) d, cos(alpha) d),
 rpy = (alpha, 0, 0), then the joint rotates about its z.
 Visuals are rough cylinders from each joint to the next (for URDF viewers; ropa draws skeletons).
+
+It also writes panda_meshes.urdf: panda.urdf with the same links, joints and inertials, whose visuals
+are the meshes of [FDM] frankarobotics/franka_description (meshes/robot_arms/fer/visual: the Panda,
+"FER"; meshes/robot_ee/franka_hand_white/visual; Apache-2.0; re-exported by prepare_meshes.py, not run
+by tests: meshes/SOURCES.md). Its link frames are the DH frames above (robots/fer/kinematics.yaml holds
+the same origins; hand Rz(-pi/4) on the flange, fingers 0.0584 m above the hand) and its visuals carry
+no origin, so they carry over unchanged, but for the right finger: [FDM] turns that finger's frame by
+Rz(pi) (finger_joint2 rpy 0 0 pi, axis +y), here the frame keeps the hand's axes and slides along -y,
+so its mesh is turned by Rz(pi). Colours are the meshes' own diffuse colours.
 """
 import argparse
 import math
@@ -91,6 +101,36 @@ FINGER_VELOCITY = 0.2
 FINGER_EFFORT = 100.0
 FINGER_MASS = 0.015
 FINGER_INERTIA = (2.375e-06, 0.0, 0.0, 2.375e-06, 0.0, 7.5e-07)
+
+
+# [FDM] link -> [(mesh file under meshes/, rgba)]; every visual origin is the identity (but the right finger's)
+MESH_WHITE, MESH_LIGHT, MESH_DARK = (1.0, 1.0, 1.0, 1.0), (0.902, 0.9216, 0.9294, 1.0), (0.251, 0.251, 0.251, 1.0)
+MESHES = {
+    "panda_link0": [("link0_white.dae", MESH_WHITE), ("link0_light_grey.dae", MESH_LIGHT), ("link0_dark_grey.dae", MESH_DARK)],
+    "panda_link1": [("link1_white.dae", MESH_WHITE)],
+    "panda_link2": [("link2_white.dae", MESH_WHITE)],
+    "panda_link3": [("link3_white.dae", MESH_WHITE), ("link3_dark_grey.dae", MESH_DARK)],
+    "panda_link4": [("link4_white.dae", MESH_WHITE), ("link4_dark_grey.dae", MESH_DARK)],
+    "panda_link5": [("link5_white.dae", MESH_WHITE), ("link5_dark_grey.dae", (0.25, 0.25, 0.25, 1.0))],
+    "panda_link6": [("link6_white.dae", MESH_WHITE), ("link6_dark_grey.dae", MESH_DARK), ("link6_light_grey.dae", MESH_LIGHT),
+                    ("link6_blue.dae", (0.0392, 0.5412, 0.7804, 1.0)), ("link6_red.dae", (1.0, 0.0, 0.0, 1.0)),
+                    ("link6_green.dae", (0.0, 1.0, 0.0, 1.0))],
+    "panda_link7": [("link7_white.dae", MESH_WHITE), ("link7_dark_grey.dae", MESH_DARK), ("link7_light_grey.dae", (0.898, 0.9176, 0.9294, 1.0))],
+    "panda_hand": [("hand_white.dae", MESH_WHITE), ("hand_dark_grey.dae", MESH_DARK), ("hand_light_grey.dae", MESH_LIGHT)],
+    "panda_leftfinger": [("finger_light_grey.dae", MESH_LIGHT), ("finger_dark_grey.dae", MESH_DARK)],
+    "panda_rightfinger": [("finger_light_grey.dae", MESH_LIGHT), ("finger_dark_grey.dae", MESH_DARK)],
+}
+MESH_RPY = {"panda_rightfinger": (0.0, 0.0, PI)}
+
+
+def mesh_visuals(link_name):
+    rpy = MESH_RPY.get(link_name, (0.0, 0.0, 0.0))
+    return "".join(
+        f'    <visual>\n      <origin xyz="0.0 0.0 0.0" rpy="{fmt(rpy)}"/>\n'
+        f'      <geometry><mesh filename="meshes/{file}" scale="1.0 1.0 1.0"/></geometry>\n'
+        f'      <material name="{file[:-4]}"><color rgba="{fmt(rgba)}"/></material>\n    </visual>\n'
+        for file, rgba in MESHES[link_name]
+    )
 
 
 def exact_sin_cos(angle):
@@ -162,18 +202,21 @@ def rotate_z(v, angle):
     return (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
 
 
-def arm_xml():
+def arm_xml(meshed=False):
     out = []
     origins = [dh_origin(*row) for row in DH] + [dh_origin(*FLANGE_DH)]
     mass0, com0, inertia0 = LINK0
     body0 = inertial(mass0, com0, (0, 0, 0), inertia0)
-    body0 += segment_visual((0, 0, 0), origins[0][0], 0.07, "panda_white")
+    body0 += mesh_visuals("panda_link0") if meshed else segment_visual((0, 0, 0), origins[0][0], 0.07, "panda_white")
     out.append(link("panda_link0", body0))
     for i in range(7):
         mass, com, inertia = GAZ19[i]
         body = inertial(mass, com, (0, 0, 0), inertia)
-        body += segment_visual((0, 0, -0.06), (0, 0, 0.06), 0.06, "panda_white")  # joint housing along z
-        body += segment_visual((0, 0, 0), origins[i + 1][0], 0.05, "panda_white")  # towards the next joint
+        if meshed:
+            body += mesh_visuals(f"panda_link{i + 1}")
+        else:
+            body += segment_visual((0, 0, -0.06), (0, 0, 0.06), 0.06, "panda_white")  # joint housing along z
+            body += segment_visual((0, 0, 0), origins[i + 1][0], 0.05, "panda_white")  # towards the next joint
         out.append(link(f"panda_link{i + 1}", body))
     for i in range(7):
         xyz, rpy = origins[i]
@@ -184,19 +227,25 @@ def arm_xml():
     return "".join(out)
 
 
-def hand_xml():
+def hand_xml(meshed=False):
     out = [fixed("panda_hand_joint", "panda_link8", "panda_hand", rpy=(0, 0, HAND_YAW))]
     # [FCI-EE] gives the hand's centre of mass and inertia in the flange frame: express the centre in the
     # hand frame and keep the inertia axes parallel to the flange (inertial rpy = -HAND_YAW).
     com_in_hand = rotate_z(HAND_COM_IN_FLANGE, -HAND_YAW)
     body = inertial(HAND_MASS, com_in_hand, (0, 0, -HAND_YAW), HAND_INERTIA_IN_FLANGE)
-    body += segment_visual((0, -0.1, 0.04), (0, 0.1, 0.04), 0.03, "panda_white")
-    body += segment_visual((0, 0, 0), (0, 0, 0.04), 0.04, "panda_white")
+    if meshed:
+        body += mesh_visuals("panda_hand")
+    else:
+        body += segment_visual((0, -0.1, 0.04), (0, 0.1, 0.04), 0.03, "panda_white")
+        body += segment_visual((0, 0, 0), (0, 0, 0.04), 0.04, "panda_white")
     out.append(link("panda_hand", body))
     for side, name, sign, mimic in (("left", "panda_finger_joint1", 1, None),
                                     ("right", "panda_finger_joint2", -1, "panda_finger_joint1")):
         finger = inertial(FINGER_MASS, (0, 0, 0), (0, 0, 0), FINGER_INERTIA)
-        finger += segment_visual((0, sign * 0.008, 0.0), (0, sign * 0.008, 0.054), 0.009, "panda_grey")
+        if meshed:
+            finger += mesh_visuals(f"panda_{side}finger")
+        else:
+            finger += segment_visual((0, sign * 0.008, 0.0), (0, sign * 0.008, 0.054), 0.009, "panda_grey")
         out.append(link(f"panda_{side}finger", finger))
         out.append(movable(name, "prismatic", "panda_hand", f"panda_{side}finger", (0, 0, FINGER_Z), (0, 0, 0),
                            (0, sign, 0), 0.0, FINGER_TRAVEL, FINGER_EFFORT, FINGER_VELOCITY, mimic=mimic))
@@ -232,8 +281,13 @@ def main():
              "0.015 kg (franka_description). tcp = between the fingertips, 0.1034 m from the flange, "
              "z along the approach, y along the finger motion (libfranka's default EE frame).")
     full = HEADER.format(name="panda_hand", extra=extra) + arm + hand_xml() + "</robot>\n"
+    meshes = ("Visuals: the Panda (FER) and Franka Hand meshes of frankarobotics/franka_description "
+              "(meshes/SOURCES.md); links, joints and inertials are those of panda.urdf.")
+    meshed = (HEADER.format(name="panda_hand", extra=extra + " " + meshes) + arm_xml(meshed=True)
+              + hand_xml(meshed=True) + "</robot>\n")
     (out / "panda_arm.urdf").write_text(bare)
     (out / "panda.urdf").write_text(full)
+    (out / "panda_meshes.urdf").write_text(meshed)
 
 
 if __name__ == "__main__":

@@ -2,9 +2,10 @@
 """Writes the Trossen/Interbotix ViperX 300 6DOF (vx300s, the ALOHA arm) URDFs shipped with ropa.
 
 Run from anywhere:  python3 assets/robots/viperx300/generate.py  [--out DIR]
-It (re)writes vx300s.urdf (arm + parallel gripper, with a `tcp` frame) and vx300s_arm.urdf (the bare
-6-DoF arm up to the gripper mount `ee_arm_link`). A test checks that the committed files equal this
-script's output. Standard library only.
+It (re)writes vx300s.urdf (arm + parallel gripper, with a `tcp` frame), vx300s_arm.urdf (the bare
+6-DoF arm up to the gripper mount `ee_arm_link`) and vx300s_meshes.urdf (vx300s.urdf with mesh
+visuals, below). A test checks that the committed files equal this script's output. Standard library
+only.
 
 Sources:
 [IXD]  Interbotix interbotix_ros_manipulators, interbotix_xsarm_descriptions/urdf/vx300s.urdf.xacro
@@ -34,6 +35,16 @@ finger positions; `right_finger` mimics it with multiplier -1 (its value is nega
 `tcp` coincides with Interbotix's end-effector frame `ee_gripper_link`, between the fingertips,
 x = approach, y = finger motion.
 Visuals are rough cylinders from each joint to the next (for URDF viewers; ropa draws skeletons).
+
+It also writes vx300s_meshes.urdf: vx300s.urdf with the same links, joints and inertials, whose visuals
+are the ALOHA simulation's meshes, meshes/*.stl, vendored unchanged from huggingface/gym-aloha
+(gym_aloha/assets, Apache-2.0; meshes/SOURCES.md) and placed exactly as that simulation's MJCF places
+them (meshes/vx300s_left.xml, vendored beside them): each mesh's pos and quat (or euler, MuJoCo's
+default intrinsic x-y-z sequence, radians) in its MJCF body, whose frame is the link frame of the same
+name here (body offsets equal the joint origins above; the gripper bar mesh, on the MJCF gripper_link,
+goes to gripper_bar_link, EE_ARM_X further along x), STL in millimetres (scale 0.001), colour MuJoCo's
+default geom rgba (the MJCF sets none). tests/python/test_robot_meshes.py checks every vertex against
+MuJoCo's compiled model of that MJCF.
 """
 import argparse
 import math
@@ -87,6 +98,77 @@ INERTIALS = {
 }
 
 
+# [ALOHA] gym-aloha vx300s_left.xml: link, mesh file, MJCF body's offset from that link's frame,
+# geom pos in the MJCF body, ("quat", w x y z) or ("euler", x y z intrinsic, rad)
+QUARTER_Z = ("quat", (0.707107, 0, 0, 0.707107))
+MESHES = [
+    ("base_link", "vx300s_1_base.stl", (0, 0, 0), (0, 0, 0), QUARTER_Z),
+    ("shoulder_link", "vx300s_2_shoulder.stl", (0, 0, 0), (0, 0, -0.003), QUARTER_Z),
+    ("upper_arm_link", "vx300s_3_upper_arm.stl", (0, 0, 0), (0, 0, 0), QUARTER_Z),
+    ("upper_forearm_link", "vx300s_4_upper_forearm.stl", (0, 0, 0), (0, 0, 0), ("quat", (1, 0, 0, 0))),
+    ("lower_forearm_link", "vx300s_5_lower_forearm.stl", (0, 0, 0), (0, 0, 0), ("quat", (0, 1, 0, 0))),
+    ("wrist_link", "vx300s_6_wrist.stl", (0, 0, 0), (0, 0, 0), QUARTER_Z),
+    ("gripper_link", "vx300s_7_gripper.stl", (0, 0, 0), (-0.02, 0, 0), QUARTER_Z),
+    ("gripper_bar_link", "vx300s_9_gripper_bar.stl", (-EE_ARM_X, 0, 0), (-0.020175, 0, 0), QUARTER_Z),
+    ("gripper_prop_link", "vx300s_8_gripper_prop.stl", (0, 0, 0), (-0.0685, 0, 0), QUARTER_Z),
+    ("left_finger_link", "vx300s_10_custom_finger_left.stl", (0, 0, 0), (0.005, -0.052, 0), ("euler", (3.14, 1.57, 0))),
+    ("right_finger_link", "vx300s_10_custom_finger_right.stl", (0, 0, 0), (0.005, 0.052, 0), ("euler", (3.14, 1.57, 0))),
+]
+MESH_SCALE = 0.001  # [ALOHA] vx300s_dependencies.xml: the STL files are in millimetres
+MESH_RGBA = (0.5, 0.5, 0.5, 1.0)  # MuJoCo's default geom rgba: what the ALOHA scene draws
+
+
+def mat_mul(a, b):
+    return [[sum(a[i][k] * b[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+
+
+def quat_matrix(w, x, y, z):
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return [[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]
+
+
+def axis_matrix(axis, angle):
+    c, s = math.cos(angle), math.sin(angle)
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    m = [[1.0 if r == k else 0.0 for k in range(3)] for r in range(3)]
+    m[i][i], m[i][j], m[j][i], m[j][j] = c, -s, s, c
+    return m
+
+
+def snap(angle):
+    """An angle within 1e-9 of a multiple of pi/2 is that multiple (normalised 0.707107 quaternions)."""
+    quarter = round(angle / (PI / 2))
+    return quarter * (PI / 2) + 0.0 if abs(angle - quarter * (PI / 2)) < 1e-9 else angle
+
+
+def urdf_rpy(rotation):
+    """URDF rpy (fixed axes x, y, z: R = Rz(yaw) Ry(pitch) Rx(roll)) of an MJCF quat or euler."""
+    kind, v = rotation
+    if kind == "quat":
+        m = quat_matrix(*v)
+    else:  # MuJoCo's default eulerseq "xyz": intrinsic, R = Rx(a) Ry(b) Rz(c)
+        m = mat_mul(mat_mul(axis_matrix(0, v[0]), axis_matrix(1, v[1])), axis_matrix(2, v[2]))
+    pitch = math.atan2(-m[2][0], math.hypot(m[0][0], m[1][0]))
+    return tuple(snap(a) for a in (math.atan2(m[2][1], m[2][2]), pitch, math.atan2(m[1][0], m[0][0])))
+
+
+def mesh_visuals(name):
+    out = []
+    for link_name, file, body, pos, rotation in MESHES:
+        if link_name == name:
+            xyz = [round(b + p, 12) + 0.0 for b, p in zip(body, pos)]
+            out.append(
+                f'    <visual>\n      <origin xyz="{fmt(xyz)}" rpy="{fmt(urdf_rpy(rotation))}"/>\n'
+                f'      <geometry><mesh filename="meshes/{file}" scale="{fmt([MESH_SCALE] * 3)}"/></geometry>\n'
+                f'      <material name="aloha_mujoco_grey"><color rgba="{fmt(MESH_RGBA)}"/></material>\n'
+                f'    </visual>\n'
+            )
+    return "".join(out)
+
+
 def fmt(values):
     return " ".join(repr(float(v) + 0.0) for v in values)
 
@@ -137,7 +219,7 @@ def movable(name, kind, parent, child, xyz, axis, lower, upper, effort, velocity
     )
 
 
-def arm_xml():
+def arm_xml(meshed=False):
     # visual segments from each link's origin to the next joint (the upper arm's dog-leg in two parts)
     segments = {
         "base_link": [((0, 0, 0), (0, 0, 0.079), 0.05)],
@@ -150,7 +232,8 @@ def arm_xml():
     }
     out = []
     for name in ["base_link"] + [j[2] for j in ARM_JOINTS]:
-        body = inertial(name) + "".join(segment_visual(a, b, r) for a, b, r in segments[name])
+        visuals = mesh_visuals(name) if meshed else "".join(segment_visual(a, b, r) for a, b, r in segments[name])
+        body = inertial(name) + visuals
         out.append(link(name, body))
     for name, parent, child, xyz, axis, lower, upper, effort in ARM_JOINTS:
         out.append(movable(name, "revolute", parent, child, xyz, axis, lower, upper, effort, VELOCITY))
@@ -159,11 +242,12 @@ def arm_xml():
     return "".join(out)
 
 
-def gripper_xml():
+def gripper_xml(meshed=False):
     out = []
-    out.append(link("gripper_prop_link", inertial("gripper_prop_link")))
+    out.append(link("gripper_prop_link", inertial("gripper_prop_link") + (mesh_visuals("gripper_prop_link") if meshed else "")))
     out.append(fixed("gripper", "ee_arm_link", "gripper_prop_link", (PROP_X, 0, 0)))
-    bar = inertial("gripper_bar_link") + segment_visual((0.01, -0.06, 0), (0.01, 0.06, 0), 0.012)
+    bar = inertial("gripper_bar_link") + (mesh_visuals("gripper_bar_link") if meshed else
+                                          segment_visual((0.01, -0.06, 0), (0.01, 0.06, 0), 0.012))
     out.append(link("gripper_bar_link", bar))
     out.append(fixed("gripper_bar", "ee_arm_link", "gripper_bar_link"))
     out.append(link("fingers_link"))
@@ -172,7 +256,8 @@ def gripper_xml():
         ("left", "left_finger", 1, FINGER_LOWER, FINGER_UPPER, None),
         ("right", "right_finger", -1, -FINGER_UPPER, -FINGER_LOWER, ("left_finger", -1.0)),
     ):
-        body = inertial(f"{side}_finger_link") + segment_visual((-0.02, sign * 0.005, 0), (EE_GRIPPER_X, sign * 0.005, 0), 0.008)
+        body = inertial(f"{side}_finger_link") + (mesh_visuals(f"{side}_finger_link") if meshed else
+                                                  segment_visual((-0.02, sign * 0.005, 0), (EE_GRIPPER_X, sign * 0.005, 0), 0.008))
         out.append(link(f"{side}_finger_link", body))
         out.append(movable(name, "prismatic", "fingers_link", f"{side}_finger_link", (0, 0, 0), (0, 1, 0),
                            lower, upper, FINGER_EFFORT, FINGER_VELOCITY, mimic=mimic))
@@ -206,8 +291,12 @@ def main():
              "horn joint `gripper` is fixed; Interbotix's placeholder inertials of frame-only links are dropped. "
              "tcp = ee_gripper_link, between the fingertips, x along the approach, y along the finger motion.")
     full = HEADER.format(name="vx300s", extra=extra) + arm + gripper_xml() + "</robot>\n"
+    meshes = ("Visuals: the ALOHA simulation's meshes (gym-aloha, meshes/SOURCES.md), placed as its MJCF "
+              "vx300s_left.xml places them; links, joints and inertials are those of vx300s.urdf.")
+    meshed = HEADER.format(name="vx300s", extra=extra + " " + meshes) + arm_xml(meshed=True) + gripper_xml(meshed=True) + "</robot>\n"
     (out / "vx300s_arm.urdf").write_text(bare)
     (out / "vx300s.urdf").write_text(full)
+    (out / "vx300s_meshes.urdf").write_text(meshed)
 
 
 if __name__ == "__main__":
