@@ -20,13 +20,13 @@
 //! | [`task`] | the validated task config ([`task::Task`]), one [`task::JointMap`], the usage/config error type, atomic file output, seed derivation | contact, perturb, pose, dataset, episode, robot |
 //! | [`contact`] | torque residuals (RNEA + friction + AR) and the per-arm contact detector, its `[contact]` table | robot |
 //! | [`perturb`] | seeded samplers, contact-state optimisation (clarabel projection, dual annealing), constraint checks, action labels, its `[perturb]` table | robot |
-//! | [`pose`] | the bridge rig arm + joint state → [`render::ArmSkeleton`] (joint frames with z = axis, coincident joints merged, TCP, gripper), the `[skeleton]` table | render, robot |
+//! | [`pose`] | the bridge rig arm + joint state → [`render::ArmSkeleton`] (joint frames with z = axis, coincident joints merged, TCP, gripper), the `[skeleton]` table; the rig's link visuals (URDF meshes) uploaded and posed as labelled render parts ([`pose::geometry`]) | render, robot, camera |
 //! | [`synth`] | the only pyo3 user: embedded interpreter in the project venv, numpy batches, [`synth::SynthError`] | — |
-//! | [`render`] | headless wgpu context, skeleton renderer (ropa/openpose/white), 2×2 tiling, overlay, shaded RGB + metric depth, `shaders/*.wgsl` | camera |
+//! | [`render`] | headless wgpu context, skeleton renderer (ropa/openpose/white), 2×2 tiling, overlay, shaded RGB + metric depth, triangle meshes, the geometry pass (labels, depth, normals), `shaders/*.wgsl` | camera |
 //! | [`dataset`] | other people's formats: RLBench / PerAct2 episode folders (a pickle reader that runs no code, the typed record, in-place record edits, RLBench's 24-bit depth code, the inspection, the episode as ropa's model, the folders of a dataset) | episode, camera |
 //! | [`episode`] | ROS 2 MCAP read/write, CDR messages, typed [`episode::Episode`] with a format version | camera |
 //! | [`camera`] | the one camera type: pinhole intrinsics, distortion, pose (OpenCV axes), clip range | — |
-//! | [`robot`] | URDF → immutable [`robot::RobotModel`]; [`robot::RobotData`] scratch; FK, Jacobians, IK, RNEA; bimanual rig | — |
+//! | [`robot`] | URDF → immutable [`robot::RobotModel`]; [`robot::RobotData`] scratch; FK, Jacobians, IK, RNEA; bimanual rig; link visuals, mesh URIs and mesh files | — |
 //!
 //! The stages (contact, perturb, pose, render, synth) know nothing of tasks or files: the task layer
 //! composes their config tables, and the jobs feed them.

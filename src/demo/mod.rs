@@ -232,6 +232,7 @@ pub fn demo_rig() -> Result<Rig, DemoError> {
             joint_names: None,
             gripper_joint: Some(GRIPPER_JOINT.into()),
             gripper: None,
+            package_dirs: Vec::new(),
         };
         Ok(Arm::from_model(
             side,

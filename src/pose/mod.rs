@@ -27,9 +27,13 @@
 //! Robot poses are `IsometryMatrix3` (rotation matrix); the renderer takes `Isometry3` (unit
 //! quaternion); the conversion is exact up to rounding. Metres, radians, world frame of the rig.
 //!
-//! This module may import `robot` and `render`; it must not import `episode` or `synth`. It reads the
+//! [`geometry`] poses the rig's URDF visuals (meshes and primitives) as labelled render parts.
+//!
+//! This module may import `robot`, `render` and `camera`; it must not import `episode` or `synth`. It reads the
 //! model's joint axes and body poses through crate-internal fields of [`crate::robot`] (the body frame
 //! of a joint is not part of the robot module's public API).
+
+pub mod geometry;
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
@@ -70,6 +74,25 @@ pub enum PoseError {
         /// `left` or `right`.
         arm: &'static str,
     },
+    /// An arm whose URDF has no `<visual>` (ropa draws its masks and depth from them).
+    #[error("{arm} arm: {urdf} has no <visual> elements: ropa needs the robot's shape for its masks and depth (use a URDF with visuals, e.g. the robot's description package with its meshes)")]
+    NoVisuals {
+        /// `left` or `right`.
+        arm: &'static str,
+        /// The URDF.
+        urdf: std::path::PathBuf,
+    },
+    /// A camera mounted on an arm the rig does not have.
+    #[error("camera {camera:?} is mounted on arm {arm:?}: \"left\" or \"right\" expected")]
+    Mount {
+        /// The camera.
+        camera: String,
+        /// The arm it names.
+        arm: String,
+    },
+    /// The renderer refused a mesh.
+    #[error(transparent)]
+    Render(#[from] crate::render::RenderError),
     /// An invalid `[skeleton]` field.
     #[error("skeleton.{field} = {value}: {reason}")]
     Config {

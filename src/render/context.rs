@@ -10,8 +10,9 @@ use image::{RgbImage, RgbaImage};
 use nalgebra::{Isometry3, Matrix3, Matrix4};
 use wgpu::util::DeviceExt;
 
-use super::mesh::{MeshKind, MeshRange, MeshSet, Vertex};
-use super::scene::{push_instances, Light, MeshInstance, Scene};
+use super::geometry::{GeometryFrame, GeometryJob, MAX_LABEL};
+use super::mesh::{MeshKind, MeshRange, MeshSet, TriangleMesh, Vertex};
+use super::scene::{push_instances, Light, MeshId, MeshInstance, Scene};
 use super::skeleton::{build_skeleton, ArmSide, ArmSkeleton, SkeletonOptions, SkeletonPart};
 use super::tile::{overlay, TileOrder};
 use super::{clip_from_camera, linear_depth, Camera, DepthImage, RenderError, Result};
@@ -45,6 +46,18 @@ struct ShadedInstance {
     normal_matrix: [[f32; 4]; 3],
     colour: [f32; 4],
 }
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct GeometryInstance {
+    clip_from_mesh: [[f32; 4]; 4],
+    camera_from_mesh: [[f32; 4]; 4],
+    normal_matrix: [[f32; 4]; 3],
+    label: [u32; 4],
+}
+
+/// The geometry pass's colour target: normal xyz and the label, per pixel.
+const GEOMETRY_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba32Float;
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -191,8 +204,23 @@ struct Slot {
 
 struct Draw {
     viewport: [u32; 4],
-    /// (first instance, instance count) per mesh kind
-    ranges: [(u32, u32); 5],
+    /// (mesh, first instance, instance count), one entry per mesh drawn
+    ranges: Vec<(u32, u32, u32)>,
+}
+
+/// Serial number of the next context: a [`MeshId`] is valid in its own context only.
+static NEXT_CONTEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+
+/// Instances sorted by mesh, as (mesh, first, count) runs.
+fn runs(meshes: &[u32]) -> Vec<(u32, u32, u32)> {
+    let mut out: Vec<(u32, u32, u32)> = Vec::new();
+    for (i, &m) in meshes.iter().enumerate() {
+        match out.last_mut() {
+            Some(run) if run.0 == m => run.2 += 1,
+            _ => out.push((m, i as u32, 1)),
+        }
+    }
+    out
 }
 
 struct Pending {
@@ -216,12 +244,32 @@ pub struct RenderContext {
     frame_uniform: wgpu::Buffer,
     vertices: wgpu::Buffer,
     indices: wgpu::Buffer,
-    ranges: [MeshRange; 5],
+    /// Every mesh (unit meshes first), CPU side: the GPU buffers are rebuilt when meshes are added.
+    meshes: MeshSet,
+    meshes_dirty: bool,
+    ranges: Vec<MeshRange>,
+    /// This context's serial number (see [`MeshId`]).
+    id: u64,
+    /// Meshes added under a key ([`RenderContext::add_mesh_once`]).
+    mesh_keys: std::collections::HashMap<String, MeshId>,
     skeleton_targets: Vec<SkeletonTargets>,
     shaded_targets: Option<ShadedTargets>,
     slots: Vec<Slot>,
     shaded_slot: Slot,
+    geometry_pipeline: wgpu::RenderPipeline,
+    geometry_targets: Vec<ShadedTargets>,
+    geometry_slots: Vec<Slot>,
     timeout: Duration,
+}
+
+/// A submitted geometry frame.
+struct GeometryPending {
+    slot: usize,
+    submission: wgpu::SubmissionIndex,
+    receiver: mpsc::Receiver<std::result::Result<(), wgpu::BufferAsyncError>>,
+    camera: Camera,
+    /// Row pitch of the label/normal plane and of the depth plane, bytes.
+    padded: (u32, u32),
 }
 
 impl RenderContext {
@@ -486,6 +534,58 @@ impl RenderContext {
             1,
         );
 
+        let geometry_module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("geometry.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(super::GEOMETRY_WGSL.into()),
+        });
+        let geometry_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("geometry"),
+            bind_group_layouts: &[],
+            immediate_size: 0,
+        });
+        let geometry_instance_attrs = wgpu::vertex_attr_array![
+            2 => Float32x4, 3 => Float32x4, 4 => Float32x4, 5 => Float32x4,
+            6 => Float32x4, 7 => Float32x4, 8 => Float32x4, 9 => Float32x4,
+            10 => Float32x4, 11 => Float32x4, 12 => Float32x4, 13 => Uint32x4
+        ];
+        let geometry_pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("geometry"),
+            layout: Some(&geometry_layout),
+            vertex: wgpu::VertexState {
+                module: &geometry_module,
+                entry_point: Some("vs_main"),
+                compilation_options: Default::default(),
+                buffers: &[
+                    Some(vertex_layout.clone()),
+                    Some(wgpu::VertexBufferLayout {
+                        array_stride: std::mem::size_of::<GeometryInstance>() as u64,
+                        step_mode: wgpu::VertexStepMode::Instance,
+                        attributes: &geometry_instance_attrs,
+                    }),
+                ],
+            },
+            primitive: wgpu::PrimitiveState {
+                topology: wgpu::PrimitiveTopology::TriangleList,
+                front_face: wgpu::FrontFace::Ccw,
+                cull_mode: None,
+                ..Default::default()
+            },
+            depth_stencil: Some(depth_state.clone()),
+            multisample: wgpu::MultisampleState::default(),
+            fragment: Some(wgpu::FragmentState {
+                module: &geometry_module,
+                entry_point: Some("fs_main"),
+                compilation_options: Default::default(),
+                targets: &[Some(wgpu::ColorTargetState {
+                    format: GEOMETRY_FORMAT,
+                    blend: None,
+                    write_mask: wgpu::ColorWrites::ALL,
+                })],
+            }),
+            multiview_mask: None,
+            cache: None,
+        });
+
         Self {
             device,
             queue,
@@ -497,11 +597,18 @@ impl RenderContext {
             frame_uniform,
             vertices,
             indices,
-            ranges: meshes.ranges,
+            ranges: meshes.ranges.clone(),
+            meshes,
+            meshes_dirty: false,
+            mesh_keys: std::collections::HashMap::new(),
+            id: NEXT_CONTEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
             skeleton_targets: Vec::new(),
             shaded_targets: None,
             slots: (0..FRAMES_IN_FLIGHT).map(|_| Slot::default()).collect(),
             shaded_slot: Slot::default(),
+            geometry_pipeline,
+            geometry_targets: Vec::new(),
+            geometry_slots: (0..FRAMES_IN_FLIGHT).map(|_| Slot::default()).collect(),
             timeout: DEFAULT_TIMEOUT,
         }
     }
@@ -512,9 +619,65 @@ impl RenderContext {
         self
     }
 
+    /// This context's serial number: [`MeshId`]s (and what holds them) belong to one context.
+    pub fn id(&self) -> u64 {
+        self.id
+    }
+
     /// The adapter in use (name, backend, device type: `Cpu` for lavapipe).
     pub fn adapter_info(&self) -> &wgpu::AdapterInfo {
         &self.info
+    }
+
+    /// Add a triangle mesh (in its own frame, metres) for [`super::Shape::Mesh`]; `what` names it in
+    /// errors. The mesh stays for the context's lifetime.
+    pub fn add_mesh(&mut self, mesh: &TriangleMesh, what: &str) -> Result<MeshId> {
+        mesh.validate(what)?;
+        let index = self.meshes.push(mesh);
+        self.ranges = self.meshes.ranges.clone();
+        self.meshes_dirty = true;
+        Ok(MeshId {
+            context: self.id,
+            index,
+        })
+    }
+
+    /// [`RenderContext::add_mesh`] once per `key` (e.g. a mesh file's path and part): a later call with
+    /// the same key returns the first call's mesh without adding it again.
+    /// `mesh` is called only when the key is new.
+    pub fn add_mesh_once(
+        &mut self,
+        key: &str,
+        mesh: impl FnOnce() -> TriangleMesh,
+    ) -> Result<MeshId> {
+        if let Some(id) = self.mesh_keys.get(key) {
+            return Ok(*id);
+        }
+        let id = self.add_mesh(&mesh(), key)?;
+        self.mesh_keys.insert(key.to_string(), id);
+        Ok(id)
+    }
+
+    /// Rebuild the GPU vertex and index buffers after meshes were added.
+    fn upload_meshes(&mut self) {
+        if !self.meshes_dirty {
+            return;
+        }
+        self.vertices = self
+            .device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("mesh vertices"),
+                contents: bytemuck::cast_slice(&self.meshes.vertices),
+                usage: wgpu::BufferUsages::VERTEX,
+            });
+        self.indices = self
+            .device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("mesh indices"),
+                contents: bytemuck::cast_slice(&self.meshes.indices),
+                usage: wgpu::BufferUsages::INDEX,
+            });
+        self.meshes_dirty = false;
     }
 
     fn check_size(&self, width: u32, height: u32) -> Result<()> {
@@ -747,29 +910,30 @@ impl RenderContext {
 
         let mut meshes: Vec<MeshInstance> = Vec::with_capacity(job.parts.len() + 8);
         for (i, part) in job.parts.iter().enumerate() {
-            push_instances(i, &part.primitive, part.textured, &mut meshes)?;
+            push_instances(i, &part.primitive, part.textured, self.id, &mut meshes)?;
         }
-        meshes.sort_by_key(|m| m.kind);
+        meshes.sort_by_key(|m| m.mesh);
+        self.upload_meshes();
+        let order: Vec<u32> = meshes.iter().map(|m| m.mesh).collect();
         let mut instances = Vec::with_capacity(meshes.len() * views.len());
         let mut draws = Vec::with_capacity(views.len());
         for (camera, (x0, y0)) in &views {
             let clip_from_world =
                 clip_from_camera(camera) * camera.world_from_camera.inverse().to_homogeneous();
-            let mut ranges = [(0u32, 0u32); 5];
-            for kind in MeshKind::ALL {
-                let first = instances.len() as u32;
-                for m in meshes.iter().filter(|m| m.kind == kind) {
-                    instances.push(SkeletonInstance {
-                        clip_from_mesh: columns(&(clip_from_world * m.world_from_mesh)),
-                        colour: rgba(m.colour),
-                        params: [if m.textured { 1.0 } else { 0.0 }, 0.0, 0.0, 0.0],
-                    });
-                }
-                ranges[kind as usize] = (first, instances.len() as u32 - first);
+            let first = instances.len() as u32;
+            for m in &meshes {
+                instances.push(SkeletonInstance {
+                    clip_from_mesh: columns(&(clip_from_world * m.world_from_mesh)),
+                    colour: rgba(m.colour),
+                    params: [if m.textured { 1.0 } else { 0.0 }, 0.0, 0.0, 0.0],
+                });
             }
             draws.push(Draw {
                 viewport: [*x0, *y0, tw, th],
-                ranges,
+                ranges: runs(&order)
+                    .into_iter()
+                    .map(|(m, f, c)| (m, f + first, c))
+                    .collect(),
             });
         }
 
@@ -839,12 +1003,8 @@ impl RenderContext {
                 let [x, y, w, h] = draw.viewport;
                 pass.set_viewport(x as f32, y as f32, w as f32, h as f32, 0.0, 1.0);
                 pass.set_scissor_rect(x, y, w, h);
-                for kind in MeshKind::ALL {
-                    let (first, count) = draw.ranges[kind as usize];
-                    if count == 0 {
-                        continue;
-                    }
-                    let r = self.ranges[kind as usize];
+                for &(mesh, first, count) in &draw.ranges {
+                    let r = self.ranges[mesh as usize];
                     pass.draw_indexed(
                         r.first_index..r.first_index + r.index_count,
                         r.base_vertex,
@@ -968,44 +1128,27 @@ impl RenderContext {
         }
         let mut meshes = Vec::with_capacity(scene.primitives.len());
         for (i, p) in scene.primitives.iter().enumerate() {
-            push_instances(i, p, false, &mut meshes)?;
+            push_instances(i, p, false, self.id, &mut meshes)?;
         }
         for m in &mut meshes {
-            if m.kind == MeshKind::Sphere {
-                m.kind = MeshKind::SphereFine;
+            if m.mesh == MeshKind::Sphere as u32 {
+                m.mesh = MeshKind::SphereFine as u32;
             }
         }
-        meshes.sort_by_key(|m| m.kind);
+        meshes.sort_by_key(|m| m.mesh);
+        self.upload_meshes();
         let camera_from_world: Isometry3<f64> = camera.world_from_camera.inverse();
         let camera_from_world_h = camera_from_world.to_homogeneous();
         let mut instances = Vec::with_capacity(meshes.len());
-        let mut ranges = [(0u32, 0u32); 5];
-        for kind in MeshKind::ALL {
-            let first = instances.len() as u32;
-            for m in meshes.iter().filter(|m| m.kind == kind) {
-                let camera_from_mesh = camera_from_world_h * m.world_from_mesh;
-                let linear: Matrix3<f64> = camera_from_mesh.fixed_view::<3, 3>(0, 0).into();
-                let normal = linear
-                    .try_inverse()
-                    .map(|inv| inv.transpose())
-                    .ok_or_else(|| RenderError::Geometry {
-                        what: format!("a {kind:?} instance"),
-                        reason: "singular transform".into(),
-                    })?;
-                let mut n = [[0.0f32; 4]; 3];
-                for (c, col) in n.iter_mut().enumerate() {
-                    for r in 0..3 {
-                        col[r] = normal[(r, c)] as f32;
-                    }
-                }
-                instances.push(ShadedInstance {
-                    camera_from_mesh: columns(&camera_from_mesh),
-                    normal_matrix: n,
-                    colour: rgba(m.colour),
-                });
-            }
-            ranges[kind as usize] = (first, instances.len() as u32 - first);
+        for m in &meshes {
+            let camera_from_mesh = camera_from_world_h * m.world_from_mesh;
+            instances.push(ShadedInstance {
+                camera_from_mesh: columns(&camera_from_mesh),
+                normal_matrix: normal_matrix(&camera_from_mesh, m.mesh)?,
+                colour: rgba(m.colour),
+            });
         }
+        let ranges = runs(&meshes.iter().map(|m| m.mesh).collect::<Vec<_>>());
         let mut lights = [GpuLight {
             position: [0.0; 4],
             intensity: [0.0; 4],
@@ -1127,12 +1270,8 @@ impl RenderContext {
             pass.set_vertex_buffer(0, self.vertices.slice(..));
             pass.set_vertex_buffer(1, instance_buffer.slice(..));
             pass.set_index_buffer(self.indices.slice(..), wgpu::IndexFormat::Uint32);
-            for kind in MeshKind::ALL {
-                let (first, count) = ranges[kind as usize];
-                if count == 0 {
-                    continue;
-                }
-                let r = self.ranges[kind as usize];
+            for &(mesh, first, count) in &ranges {
+                let r = self.ranges[mesh as usize];
                 pass.draw_indexed(
                     r.first_index..r.first_index + r.index_count,
                     r.base_vertex,
@@ -1201,8 +1340,253 @@ impl RenderContext {
         })
     }
 
-    fn create_shaded_targets(&self, width: u32, height: u32) -> ShadedTargets {
-        let texture = |label, format| {
+    /// Labels, depth and normals of `parts` seen by `camera` (see [`super::geometry`]).
+    pub fn render_geometry(&mut self, job: GeometryJob<'_>) -> Result<GeometryFrame> {
+        let pending = self.submit_geometry(0, &job)?;
+        self.finish_geometry(pending)
+    }
+
+    /// Many geometry frames, up to three in flight; frames come back in order.
+    pub fn render_geometry_batch(
+        &mut self,
+        jobs: &[GeometryJob<'_>],
+    ) -> Result<Vec<GeometryFrame>> {
+        let mut out = Vec::with_capacity(jobs.len());
+        let mut in_flight: std::collections::VecDeque<GeometryPending> = Default::default();
+        for (i, job) in jobs.iter().enumerate() {
+            if in_flight.len() == FRAMES_IN_FLIGHT {
+                if let Some(p) = in_flight.pop_front() {
+                    out.push(self.finish_geometry(p)?);
+                }
+            }
+            in_flight.push_back(self.submit_geometry(i % FRAMES_IN_FLIGHT, job)?);
+        }
+        while let Some(p) = in_flight.pop_front() {
+            out.push(self.finish_geometry(p)?);
+        }
+        Ok(out)
+    }
+
+    fn geometry_target(&mut self, size: (u32, u32)) -> usize {
+        if let Some(i) = self.geometry_targets.iter().position(|t| t.size == size) {
+            return i;
+        }
+        if self.geometry_targets.len() >= TARGET_CACHE {
+            self.geometry_targets.remove(0);
+        }
+        let t = self.create_targets(size.0, size.1, GEOMETRY_FORMAT, "geometry");
+        self.geometry_targets.push(t);
+        self.geometry_targets.len() - 1
+    }
+
+    fn submit_geometry(&mut self, slot: usize, job: &GeometryJob<'_>) -> Result<GeometryPending> {
+        let camera = job.camera;
+        camera.validate()?;
+        let (width, height) = (camera.width, camera.height);
+        self.check_size(width, height)?;
+        let mut meshes: Vec<MeshInstance> = Vec::with_capacity(job.parts.len());
+        let mut labels: Vec<u32> = Vec::with_capacity(job.parts.len());
+        for (i, part) in job.parts.iter().enumerate() {
+            if part.label == 0 || part.label > MAX_LABEL {
+                return Err(RenderError::Geometry {
+                    what: format!("geometry part {i}"),
+                    reason: format!("label {} must be 1..={MAX_LABEL}", part.label),
+                });
+            }
+            let before = meshes.len();
+            push_instances(i, &part.primitive, false, self.id, &mut meshes)?;
+            labels.extend(std::iter::repeat_n(part.label, meshes.len() - before));
+        }
+        let mut order: Vec<usize> = (0..meshes.len()).collect();
+        order.sort_by_key(|&i| meshes[i].mesh);
+        self.upload_meshes();
+        let camera_from_world_h = camera.world_from_camera.inverse().to_homogeneous();
+        let clip_from_world = clip_from_camera(camera) * camera_from_world_h;
+        let mut instances = Vec::with_capacity(meshes.len());
+        for &i in &order {
+            let m = &meshes[i];
+            let camera_from_mesh = camera_from_world_h * m.world_from_mesh;
+            instances.push(GeometryInstance {
+                clip_from_mesh: columns(&(clip_from_world * m.world_from_mesh)),
+                camera_from_mesh: columns(&camera_from_mesh),
+                normal_matrix: normal_matrix(&camera_from_mesh, m.mesh)?,
+                label: [labels[i], 0, 0, 0],
+            });
+        }
+        let ranges = runs(&order.iter().map(|&i| meshes[i].mesh).collect::<Vec<_>>());
+        let padded_gn = (width * 16).div_ceil(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT)
+            * wgpu::COPY_BYTES_PER_ROW_ALIGNMENT;
+        let padded_d = padded_row_bytes(width);
+        let plane_gn = u64::from(padded_gn) * u64::from(height);
+        let plane_d = u64::from(padded_d) * u64::from(height);
+        let instance_bytes: &[u8] = bytemuck::cast_slice(&instances);
+        let instance_buffer = ensure_buffer(
+            &self.device,
+            &mut self.geometry_slots[slot].instances,
+            instance_bytes.len().max(16) as u64,
+            wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST,
+            "geometry instances",
+        );
+        let readback = ensure_buffer(
+            &self.device,
+            &mut self.geometry_slots[slot].readback,
+            plane_gn + plane_d,
+            wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            "geometry readback",
+        );
+        if !instance_bytes.is_empty() {
+            self.queue.write_buffer(&instance_buffer, 0, instance_bytes);
+        }
+        let t = self.geometry_target((width, height));
+        let targets = &self.geometry_targets[t];
+        let mut encoder = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("geometry"),
+            });
+        {
+            let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+                label: Some("geometry"),
+                color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                    view: &targets.colour_view,
+                    depth_slice: None,
+                    resolve_target: None,
+                    ops: wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT),
+                        store: wgpu::StoreOp::Store,
+                    },
+                })],
+                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                    view: &targets.depth_view,
+                    depth_ops: Some(wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(0.0),
+                        store: wgpu::StoreOp::Store,
+                    }),
+                    stencil_ops: None,
+                }),
+                timestamp_writes: None,
+                occlusion_query_set: None,
+                multiview_mask: None,
+            });
+            pass.set_pipeline(&self.geometry_pipeline);
+            pass.set_vertex_buffer(0, self.vertices.slice(..));
+            pass.set_vertex_buffer(1, instance_buffer.slice(..));
+            pass.set_index_buffer(self.indices.slice(..), wgpu::IndexFormat::Uint32);
+            for &(mesh, first, count) in &ranges {
+                let r = self.ranges[mesh as usize];
+                pass.draw_indexed(
+                    r.first_index..r.first_index + r.index_count,
+                    r.base_vertex,
+                    first..first + count,
+                );
+            }
+        }
+        let extent = wgpu::Extent3d {
+            width,
+            height,
+            depth_or_array_layers: 1,
+        };
+        for (texture, aspect, offset, pitch) in [
+            (&targets.colour, wgpu::TextureAspect::All, 0, padded_gn),
+            (
+                &targets.depth,
+                wgpu::TextureAspect::DepthOnly,
+                plane_gn,
+                padded_d,
+            ),
+        ] {
+            encoder.copy_texture_to_buffer(
+                wgpu::TexelCopyTextureInfo {
+                    texture,
+                    mip_level: 0,
+                    origin: wgpu::Origin3d::ZERO,
+                    aspect,
+                },
+                wgpu::TexelCopyBufferInfo {
+                    buffer: &readback,
+                    layout: wgpu::TexelCopyBufferLayout {
+                        offset,
+                        bytes_per_row: Some(pitch),
+                        rows_per_image: Some(height),
+                    },
+                },
+                extent,
+            );
+        }
+        let submission = self.queue.submit([encoder.finish()]);
+        let (sender, receiver) = mpsc::channel();
+        readback.map_async(wgpu::MapMode::Read, 0..plane_gn + plane_d, move |result| {
+            let _ = sender.send(result);
+        });
+        Ok(GeometryPending {
+            slot,
+            submission,
+            receiver,
+            camera: camera.clone(),
+            padded: (padded_gn, padded_d),
+        })
+    }
+
+    fn finish_geometry(&mut self, pending: GeometryPending) -> Result<GeometryFrame> {
+        let Some(buffer) = self.geometry_slots[pending.slot].readback.clone() else {
+            return Err(RenderError::Map("geometry readback buffer missing".into()));
+        };
+        let camera = &pending.camera;
+        let (width, height) = (camera.width, camera.height);
+        let (pitch_gn, pitch_d) = pending.padded;
+        let plane_gn = u64::from(pitch_gn) * u64::from(height);
+        let size = plane_gn + u64::from(pitch_d) * u64::from(height);
+        self.wait_mapped(&pending.submission, &pending.receiver, "geometry frame")?;
+        let n = (width as usize) * (height as usize);
+        let mut frame = GeometryFrame {
+            width,
+            height,
+            label: Vec::with_capacity(n),
+            depth_m: Vec::with_capacity(n),
+            normal: Vec::with_capacity(n),
+        };
+        {
+            let view = buffer
+                .get_mapped_range(0..size)
+                .map_err(|e| RenderError::Map(e.to_string()))?;
+            let f32_at =
+                |b: &[u8], k: usize| f32::from_le_bytes([b[k], b[k + 1], b[k + 2], b[k + 3]]);
+            for y in 0..height as usize {
+                let row = &view[y * pitch_gn as usize..y * pitch_gn as usize + 16 * width as usize];
+                let drow_start = plane_gn as usize + y * pitch_d as usize;
+                let drow = &view[drow_start..drow_start + 4 * width as usize];
+                for x in 0..width as usize {
+                    let label = f32_at(row, 16 * x + 12);
+                    let d = f32_at(drow, 4 * x);
+                    let z = linear_depth(d, camera.near_m, camera.far_m);
+                    if label >= 0.5 && z.is_some() {
+                        frame.label.push(label.round() as u32);
+                        frame.depth_m.push(z.map_or(0.0, |z| z as f32));
+                        frame.normal.push([
+                            f32_at(row, 16 * x),
+                            f32_at(row, 16 * x + 4),
+                            f32_at(row, 16 * x + 8),
+                        ]);
+                    } else {
+                        frame.label.push(0);
+                        frame.depth_m.push(0.0);
+                        frame.normal.push([0.0; 3]);
+                    }
+                }
+            }
+        }
+        buffer.unmap();
+        Ok(frame)
+    }
+
+    fn create_targets(
+        &self,
+        width: u32,
+        height: u32,
+        colour_format: wgpu::TextureFormat,
+        label: &str,
+    ) -> ShadedTargets {
+        let texture = |label: &str, format| {
             self.device.create_texture(&wgpu::TextureDescriptor {
                 label: Some(label),
                 size: wgpu::Extent3d {
@@ -1218,8 +1602,8 @@ impl RenderContext {
                 view_formats: &[],
             })
         };
-        let colour = texture("shaded colour", COLOUR_FORMAT);
-        let depth = texture("shaded depth", DEPTH_FORMAT);
+        let colour = texture(&format!("{label} colour"), colour_format);
+        let depth = texture(&format!("{label} depth"), DEPTH_FORMAT);
         ShadedTargets {
             size: (width, height),
             colour_view: colour.create_view(&wgpu::TextureViewDescriptor::default()),
@@ -1228,6 +1612,29 @@ impl RenderContext {
             depth,
         }
     }
+
+    fn create_shaded_targets(&self, width: u32, height: u32) -> ShadedTargets {
+        self.create_targets(width, height, COLOUR_FORMAT, "shaded")
+    }
+}
+
+/// The normal matrix (inverse transpose of the 3×3 part) of `camera_from_mesh`, as shader columns.
+fn normal_matrix(camera_from_mesh: &Matrix4<f64>, mesh: u32) -> Result<[[f32; 4]; 3]> {
+    let linear: Matrix3<f64> = camera_from_mesh.fixed_view::<3, 3>(0, 0).into();
+    let normal = linear
+        .try_inverse()
+        .map(|inv| inv.transpose())
+        .ok_or_else(|| RenderError::Geometry {
+            what: format!("an instance of mesh {mesh}"),
+            reason: "singular transform".into(),
+        })?;
+    let mut n = [[0.0f32; 4]; 3];
+    for (c, col) in n.iter_mut().enumerate() {
+        for r in 0..3 {
+            col[r] = normal[(r, c)] as f32;
+        }
+    }
+    Ok(n)
 }
 
 /// Return the slot's buffer, (re)creating it when it is missing or smaller than `size`.

@@ -1,7 +1,11 @@
-//! Unit meshes shared by both render modes, generated once: a sphere of radius 1, a cylinder of
-//! radius 1 along z over `[-½, ½]`, a cube `[-½, ½]³` and a square plane `[-½, ½]²` at z = 0 (normal +z).
-//! Triangles wind counter-clockwise seen from outside (right-hand normal points outwards), which is the
-//! `FrontFace::Ccw` front face under [`super::clip_from_camera`] (see the test below).
+//! Meshes the renderer draws: the unit meshes shared by every mode, generated once (a sphere of radius
+//! 1, a cylinder of radius 1 along z over `[-½, ½]`, a cube `[-½, ½]³` and a square plane `[-½, ½]²` at
+//! z = 0, normal +z), and triangle meshes added at run time ([`TriangleMesh`]: a robot's link meshes),
+//! all packed into one vertex and one index list.
+//! Unit-mesh triangles wind counter-clockwise seen from outside (right-hand normal points outwards),
+//! which is the `FrontFace::Ccw` front face under [`super::clip_from_camera`] (see the test below).
+//! Added meshes are drawn flat-shaded: each triangle gets its own three vertices carrying its face
+//! normal, so the normals the geometry pass reports are the surface's own.
 
 use std::f64::consts::PI;
 
@@ -34,6 +38,74 @@ impl MeshKind {
     ];
 }
 
+/// A triangle mesh in its own frame, metres: what [`super::RenderContext::add_mesh`] takes.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct TriangleMesh {
+    /// Vertex positions.
+    pub positions: Vec<[f32; 3]>,
+    /// Triangles (indices into `positions`), counter-clockwise seen from outside where the file's
+    /// winding is consistent (the passes that need it do not depend on it).
+    pub triangles: Vec<[u32; 3]>,
+}
+
+impl TriangleMesh {
+    /// Check that every index is in range and every position finite; `what` names the mesh.
+    pub fn validate(&self, what: &str) -> super::Result<()> {
+        let n = self.positions.len();
+        if self.triangles.is_empty() {
+            return Err(super::RenderError::Geometry {
+                what: what.to_string(),
+                reason: "holds no triangles".into(),
+            });
+        }
+        if let Some(t) = self
+            .triangles
+            .iter()
+            .find(|t| t.iter().any(|&i| i as usize >= n))
+        {
+            return Err(super::RenderError::Geometry {
+                what: what.to_string(),
+                reason: format!("triangle {t:?} refers to a vertex beyond its {n} vertices"),
+            });
+        }
+        if self.positions.iter().flatten().any(|v| !v.is_finite()) {
+            return Err(super::RenderError::Geometry {
+                what: what.to_string(),
+                reason: "a vertex is not finite".into(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Flat-shaded vertices and sequential indices (degenerate triangles dropped).
+    fn flat(&self) -> MeshData {
+        let mut vertices = Vec::with_capacity(3 * self.triangles.len());
+        for t in &self.triangles {
+            let p = t.map(|i| {
+                let q = self.positions[i as usize];
+                [f64::from(q[0]), f64::from(q[1]), f64::from(q[2])]
+            });
+            let e1 = [p[1][0] - p[0][0], p[1][1] - p[0][1], p[1][2] - p[0][2]];
+            let e2 = [p[2][0] - p[0][0], p[2][1] - p[0][1], p[2][2] - p[0][2]];
+            let n = [
+                e1[1] * e2[2] - e1[2] * e2[1],
+                e1[2] * e2[0] - e1[0] * e2[2],
+                e1[0] * e2[1] - e1[1] * e2[0],
+            ];
+            let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+            if len.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
+                continue;
+            }
+            let n = [n[0] / len, n[1] / len, n[2] / len];
+            for q in p {
+                vertices.push(v(q, n));
+            }
+        }
+        let indices = (0..vertices.len() as u32).collect();
+        MeshData { vertices, indices }
+    }
+}
+
 /// Where a mesh lives in the shared vertex and index buffers.
 #[derive(Debug, Clone, Copy, Default)]
 pub(crate) struct MeshRange {
@@ -42,11 +114,12 @@ pub(crate) struct MeshRange {
     pub base_vertex: i32,
 }
 
-/// All unit meshes packed into one vertex and one index list.
+/// All meshes packed into one vertex and one index list: the unit meshes first (index = their
+/// [`MeshKind`]), then the added ones.
 pub(crate) struct MeshSet {
     pub vertices: Vec<Vertex>,
     pub indices: Vec<u32>,
-    pub ranges: [MeshRange; 5],
+    pub ranges: Vec<MeshRange>,
 }
 
 /// Sphere tessellation: segments around z and rings from pole to pole.
@@ -180,10 +253,23 @@ fn plane() -> MeshData {
 }
 
 impl MeshSet {
+    /// Append a mesh; returns its index.
+    pub fn push(&mut self, mesh: &TriangleMesh) -> u32 {
+        let data = mesh.flat();
+        self.ranges.push(MeshRange {
+            first_index: self.indices.len() as u32,
+            index_count: data.indices.len() as u32,
+            base_vertex: self.vertices.len() as i32,
+        });
+        self.vertices.extend(data.vertices);
+        self.indices.extend(data.indices);
+        (self.ranges.len() - 1) as u32
+    }
+
     pub fn build() -> Self {
         let mut vertices = Vec::new();
         let mut indices = Vec::new();
-        let mut ranges = [MeshRange::default(); 5];
+        let mut ranges = vec![MeshRange::default(); MeshKind::ALL.len()];
         for kind in MeshKind::ALL {
             let mesh = match kind {
                 MeshKind::Sphere => sphere(SPHERE_SEGMENTS, SPHERE_RINGS),

@@ -1,6 +1,6 @@
 //! Headless off-screen renderer (wgpu 30): ROPA's skeleton pose images (the ControlNet control signal)
-//! at a real camera's exact calibration, 2×2 multi-view tiling, overlays, and a Lambert-shaded scene
-//! mode with metric depth for synthetic data.
+//! at a real camera's exact calibration, 2×2 multi-view tiling, overlays, a Lambert-shaded scene
+//! mode with metric depth for synthetic data, and a geometry pass (labels, depth, normals of meshes).
 //!
 //! The renderer works at the geometry level: it takes joint frames and a tool frame per arm
 //! ([`ArmSkeleton`]) or a list of posed primitives ([`Scene`]), never a robot model, an episode or a
@@ -37,10 +37,15 @@
 //! - [`RenderContext`]: instance, adapter, device, pipelines, meshes, stripe texture and per-size render
 //!   targets, created once and reused; readback with 256-byte row padding; every wait bounded.
 //! - [`skeleton`]: [`ArmSkeleton`], [`SkeletonStyle`] (`ropa | openpose | white`), [`SkeletonOptions`].
-//! - [`scene`]: [`Scene`], [`Primitive`], [`Shape`], [`Light`] for the shaded mode.
+//! - [`scene`]: [`Scene`], [`Primitive`], [`Shape`], [`Light`] for the shaded mode; [`Shape::Mesh`]
+//!   draws a [`TriangleMesh`] added with [`RenderContext::add_mesh`] (a robot's link meshes).
+//! - [`geometry`]: the geometry pass ([`RenderContext::render_geometry`], batched by
+//!   [`RenderContext::render_geometry_batch`]): per camera a label per pixel (which part, e.g. which
+//!   arm and link), metric depth and camera-frame normals, exact at pixel centres.
 //! - [`tile`]: 2×2 tiling, untiling and overlay.
 
 mod context;
+pub mod geometry;
 mod mesh;
 pub mod scene;
 pub mod skeleton;
@@ -51,7 +56,9 @@ use nalgebra::{Isometry3, Matrix4};
 pub use context::{
     place, RenderContext, ShadedFrame, SkeletonFrame, SkeletonView, DEFAULT_TIMEOUT,
 };
-pub use scene::{Light, Primitive, Scene, Shape};
+pub use geometry::{GeometryFrame, GeometryJob, GeometryPart};
+pub use mesh::TriangleMesh;
+pub use scene::{Light, MeshId, Primitive, Scene, Shape};
 pub use skeleton::{
     skeleton_parts, skeleton_primitives, ArmSide, ArmSkeleton, GripperGeometry, Palette,
     SkeletonOptions, SkeletonPart, SkeletonStyle,
@@ -65,10 +72,13 @@ pub type DepthImage = image::ImageBuffer<image::Luma<f32>, Vec<f32>>;
 pub const SKELETON_WGSL: &str = include_str!("shaders/skeleton.wgsl");
 /// WGSL source of the Lambert-shaded scene shader.
 pub const SHADED_WGSL: &str = include_str!("shaders/shaded.wgsl");
+/// WGSL source of the geometry pass (labels, normals, depth).
+pub const GEOMETRY_WGSL: &str = include_str!("shaders/geometry.wgsl");
 /// Every shader of this module, by file name (for validation tests).
 pub const SHADERS: &[(&str, &str)] = &[
     ("skeleton.wgsl", SKELETON_WGSL),
     ("shaded.wgsl", SHADED_WGSL),
+    ("geometry.wgsl", GEOMETRY_WGSL),
 ];
 
 /// Errors of the renderer; each variant names the input or the resource at fault.

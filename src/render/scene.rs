@@ -1,12 +1,21 @@
 //! Scene description for the shaded mode (and the primitives the skeleton is made of): posed shapes
 //! with a colour, directional and point lights, and an ambient term. Shapes are centred on their frame
 //! (URDF convention): boxes span `±size/2`, cylinders lie along z over `±length/2`, planes lie in z = 0
-//! with their normal along +z (drawn from both sides), trays are an open box (floor at `z = −size.z/2`).
+//! with their normal along +z (drawn from both sides), trays are an open box (floor at `z = −size.z/2`),
+//! meshes are a [`MeshId`] added to the context ([`super::RenderContext::add_mesh`]), scaled per axis
+//! in their own frame.
 
 use nalgebra::{Isometry3, Matrix4, Translation3, Vector3};
 
 use super::mesh::MeshKind;
 use super::{isometry_is_finite, RenderError, Result};
+
+/// A triangle mesh added to one [`super::RenderContext`] (valid in that context only).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct MeshId {
+    pub(crate) context: u64,
+    pub(crate) index: u32,
+}
 
 /// A primitive's geometry, metres.
 #[derive(Debug, Clone, PartialEq)]
@@ -39,6 +48,13 @@ pub enum Shape {
         size_m: Vector3<f64>,
         /// Wall and floor thickness.
         wall_m: f64,
+    },
+    /// A mesh added to the context, its vertices scaled per axis in its own frame.
+    Mesh {
+        /// The mesh.
+        mesh: MeshId,
+        /// Scale along x, y, z (a negative value mirrors).
+        scale: Vector3<f64>,
     },
 }
 
@@ -107,10 +123,11 @@ impl Scene {
     }
 }
 
-/// A mesh instance: which unit mesh, its model matrix (world from unit mesh), colour, texture flag.
+/// A mesh instance: which mesh (a [`MeshKind`] index or an added mesh), its model matrix (world from
+/// mesh), colour, texture flag.
 #[derive(Debug, Clone)]
 pub(crate) struct MeshInstance {
-    pub kind: MeshKind,
+    pub mesh: u32,
     pub world_from_mesh: Matrix4<f64>,
     pub colour: [u8; 3],
     pub textured: bool,
@@ -136,6 +153,7 @@ pub(crate) fn push_instances(
     index: usize,
     primitive: &Primitive,
     textured: bool,
+    context: u64,
     out: &mut Vec<MeshInstance>,
 ) -> Result<()> {
     let what = || format!("primitive {index} ({:?})", primitive.shape);
@@ -146,9 +164,9 @@ pub(crate) fn push_instances(
         });
     }
     let pose = &primitive.world_from_shape;
-    let mut push = |kind, world_from_mesh| {
+    let mut push = |kind: MeshKind, world_from_mesh| {
         out.push(MeshInstance {
-            kind,
+            mesh: kind as u32,
             world_from_mesh,
             colour: primitive.colour,
             textured,
@@ -216,6 +234,26 @@ pub(crate) fn push_instances(
                     scaled(&(pose * Translation3::from(centre)), size),
                 );
             }
+        }
+        Shape::Mesh { mesh, scale } => {
+            if !scale.iter().all(|v| v.is_finite() && *v != 0.0) {
+                return Err(RenderError::Geometry {
+                    what: what(),
+                    reason: format!("scale {:?} must be finite and non-zero", scale.as_slice()),
+                });
+            }
+            if mesh.context != context {
+                return Err(RenderError::Geometry {
+                    what: what(),
+                    reason: "the mesh was added to another render context".into(),
+                });
+            }
+            out.push(MeshInstance {
+                mesh: mesh.index,
+                world_from_mesh: scaled(pose, *scale),
+                colour: primitive.colour,
+                textured,
+            });
         }
     }
     Ok(())

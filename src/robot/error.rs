@@ -70,6 +70,13 @@ pub enum RobotError {
         rotation_error_rad: f64,
         attempts: usize,
     },
+    /// A visual's mesh that cannot be found or read.
+    #[error("link {link:?}: mesh {uri:?}: {reason}")]
+    Mesh {
+        link: String,
+        uri: String,
+        reason: String,
+    },
     /// A bad rig configuration.
     #[error("rig config {path}: field `{field}`: {reason}")]
     Rig {

@@ -1,6 +1,6 @@
 //! Robot model: URDF → immutable [`RobotModel`], per-thread scratch [`RobotData`], forward kinematics of
-//! every link frame, geometric Jacobians, inverse dynamics (RNEA), inverse kinematics, and the bimanual
-//! [`rig::Rig`].
+//! every link frame, geometric Jacobians, inverse dynamics (RNEA), inverse kinematics, the bimanual
+//! [`rig::Rig`], and what the links look like ([`visual`]: URDF visuals, mesh URIs, mesh files).
 //!
 //! Design (Pinocchio's Model/Data split): the model is built once from a URDF and never changes;
 //! algorithms take `(&model, &mut data, …)` and allocate nothing in their hot loops.
@@ -27,6 +27,7 @@ mod kinematics;
 mod model;
 pub mod mount;
 pub mod rig;
+pub mod visual;
 
 pub use dynamics::rnea;
 pub use error::RobotError;

@@ -112,6 +112,8 @@ pub struct RobotModel {
     pub(crate) tip: usize,
     pub(crate) tip_q: Vec<usize>,
     frame_lookup: HashMap<String, usize>,
+    /// The links' `<visual>` elements, in frame order.
+    pub(crate) visuals: Vec<super::visual::Visual>,
 }
 
 impl RobotModel {
@@ -239,6 +241,11 @@ impl RobotModel {
             }
         }
         out
+    }
+    /// The `<visual>` elements of the links below the base, in frame order (resolve and read their
+    /// meshes with [`super::visual::MeshResolver`] and [`super::visual::MeshCache`]).
+    pub fn visuals(&self) -> &[super::visual::Visual] {
+        &self.visuals
     }
     /// Total mass of the model (kg).
     pub fn total_mass(&self) -> f64 {
@@ -682,6 +689,7 @@ fn build(
     let mut mimic_of: Vec<Option<(String, f64, f64)>> = Vec::new();
     let mut urdf_limits: Vec<JointLimits> = Vec::new();
     let mut root_inertia = BodyInertia::zero();
+    let mut visuals = Vec::new();
 
     // depth-first walk in URDF order; a movable joint is numbered when its child link is reached, so
     // joints come in depth-first pre-order (as in Pinocchio). Stack entries: (link, parent body,
@@ -734,6 +742,12 @@ fn build(
             body,
             body_from_frame: body_from_link,
         });
+        visuals.extend(super::visual::link_visuals(
+            path,
+            link,
+            frames.len() - 1,
+            &urdf.materials,
+        )?);
         let inertial = &link.inertial;
         let mass = inertial.mass.value;
         if !mass.is_finite() || mass < 0.0 {
@@ -861,6 +875,7 @@ fn build(
         tip: 0,
         tip_q: Vec::new(),
         frame_lookup,
+        visuals,
     };
     model.tip = model.frame_index(tip)?;
     model.tip_q = model.joints_moving(model.tip);

@@ -17,6 +17,7 @@
 //! gripper_joint = "robotiq_opening_joint"   # optional: the model's gripper joint
 //! gripper = { driver = "robotiq_2f85_finger_joint" }  # optional: what the recorded gripper value is
 //! # or gripper = { recorded_open = 0.0, recorded_closed = 0.8, stroke_m = 0.085 }
+//! package_dirs = ["../ros_ws/src"]   # optional: where package:// mesh URIs are found (then ROS_PACKAGE_PATH)
 //! ```
 //!
 //! # Grippers
@@ -223,6 +224,10 @@ pub struct ArmConfig {
     pub joint_names: Option<Vec<String>>,
     pub gripper_joint: Option<String>,
     pub gripper: Option<GripperConfig>,
+    /// Directories searched for `package://` mesh URIs before `ROS_PACKAGE_PATH` (relative to the
+    /// config file): a package itself or a directory holding packages.
+    #[serde(default)]
+    pub package_dirs: Vec<PathBuf>,
 }
 
 /// The `[rig]` table.
@@ -254,6 +259,9 @@ pub struct Arm {
     pub gripper_joint: Option<usize>,
     /// Recorded gripper value ↔ the gripper joint (with a gripper joint).
     pub gripper: Option<GripperMap>,
+    /// Where `package://` mesh URIs of the URDF are looked for first (absolute, or relative to the
+    /// working directory).
+    pub package_dirs: Vec<PathBuf>,
 }
 
 impl Arm {
@@ -395,6 +403,18 @@ impl Arm {
             None => None,
         };
         let tcp = model.tip_frame();
+        let config_dir = config_path.parent().unwrap_or(Path::new("."));
+        let package_dirs = config
+            .package_dirs
+            .iter()
+            .map(|d| {
+                if d.is_absolute() {
+                    d.clone()
+                } else {
+                    config_dir.join(d)
+                }
+            })
+            .collect();
         Ok(Arm {
             side,
             model,
@@ -406,7 +426,13 @@ impl Arm {
             data_joint_names,
             gripper_joint,
             gripper,
+            package_dirs,
         })
+    }
+
+    /// The resolver of this arm's mesh URIs ([`super::visual::MeshResolver`]).
+    pub fn mesh_resolver(&self) -> super::visual::MeshResolver {
+        super::visual::MeshResolver::new(self.model.path(), &self.package_dirs)
     }
 }
 
