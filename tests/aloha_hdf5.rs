@@ -85,7 +85,10 @@ fn twin_task(dir: &Path) -> (String, String) {
     let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models");
     let task = std::fs::read_to_string(dir.join("twin/task.toml"))
         .unwrap()
-        .replace("urdf = \"ur5.urdf\"", "urdf = \"twin/ur5.urdf\"");
+        .replace(
+            "urdf = \"ur5_meshes.urdf\"",
+            "urdf = \"twin/ur5_meshes.urdf\"",
+        );
     let tail = format!(
         "\n[augment]\nsynth_batch = 3\nframes_in_flight = 20\n\n[synth]\nrgb_model = \"{m}/demo-rgb\"\ndepth_model = \"{m}/demo-depth\"\nsteps = 3\ndepth_steps = 3\n",
         m = models.display()

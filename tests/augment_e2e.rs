@@ -96,9 +96,9 @@ fn fixture() -> Option<&'static PathBuf> {
         let task = std::fs::read_to_string(dir.join("data/task.toml"))
             .unwrap()
             .replace("path = \".\"", "path = \"data\"")
-            .replace("urdf = \"ur5.urdf\"", "urdf = \"data/ur5.urdf\"");
+            .replace("urdf = \"ur5_meshes.urdf\"", "urdf = \"data/ur5_meshes.urdf\"");
         let task = format!(
-            "{task}\n[augment]\nsynth_batch = 3\nframes_in_flight = 20\n\n[synth]\nrgb_model = \"model-rgb\"\ndepth_model = \"model-depth\"\nsteps = 3\ndepth_steps = 3\ncomposite_dilate_px = 3\n"
+            "{task}\n[augment]\nsynth_batch = 3\nframes_in_flight = 20\n\n[synth]\nrgb_model = \"model-rgb\"\ndepth_model = \"model-depth\"\nsteps = 3\ndepth_steps = 3\n"
         );
         std::fs::write(dir.join("task.toml"), task).unwrap();
         dir
@@ -231,7 +231,8 @@ fn augmented_copies_change_exactly_the_replaced_states() {
                         o.cameras[0].rgb, a.cameras[0].rgb,
                         "step {t}: image not replaced"
                     );
-                    assert_eq!(rec.depth, DepthOutcome::Synthesised);
+                    // composited by masks (the default): depth from geometry
+                    assert_eq!(rec.depth, DepthOutcome::Geometry);
                     assert_eq!(o.time_ns, a.time_ns);
                 }
             }
@@ -442,9 +443,10 @@ fn bad_episode_is_reported_and_skipped() {
     let bad = dir.join("bad");
     let _ = std::fs::remove_dir_all(&bad);
     std::fs::create_dir_all(bad.join("data")).unwrap();
-    for f in ["episode_0000.mcap", "episode_0001.mcap", "ur5.urdf"] {
+    for f in ["episode_0000.mcap", "episode_0001.mcap", "ur5_meshes.urdf"] {
         std::fs::copy(dir.join("data").join(f), bad.join("data").join(f)).unwrap();
     }
+    std::os::unix::fs::symlink(dir.join("data/meshes"), bad.join("data/meshes")).unwrap();
     let good = std::fs::read(dir.join("data/episode_0001.mcap")).unwrap();
     std::fs::write(bad.join("data/episode_0000b.mcap"), &good[..good.len() / 2]).unwrap();
     for m in ["model-rgb", "model-depth"] {
@@ -492,7 +494,10 @@ fn four_cameras_tiled_are_synthesised_as_one_image_and_untiled() {
     let task = std::fs::read_to_string(dir.join("data/task.toml"))
         .unwrap()
         .replace("path = \".\"", "path = \"data\"")
-        .replace("urdf = \"ur5.urdf\"", "urdf = \"data/ur5.urdf\"");
+        .replace(
+            "urdf = \"ur5_meshes.urdf\"",
+            "urdf = \"data/ur5_meshes.urdf\"",
+        );
     let task = format!("{task}\n[skeleton]\ntiled = true\n");
     std::fs::write(dir.join("task.toml"), &task).unwrap();
     let train = dir.join("train.toml");
@@ -550,11 +555,21 @@ fn four_cameras_tiled_are_synthesised_as_one_image_and_untiled() {
                 assert_eq!(a.cameras[c].rgb.dimensions(), (32, 32));
                 assert_ne!(o.cameras[c].rgb, a.cameras[c].rgb, "step {t} camera {c}");
             }
+            // no depth model: the depth is geometry's (mesh, plate, recorded; unknowns inpainted)
+            let rec = prov.states.iter().find(|s| s.step == t).unwrap();
+            assert_eq!(rec.depth, DepthOutcome::Geometry);
             assert_eq!(
-                prov.states.iter().find(|s| s.step == t).unwrap().depth,
-                DepthOutcome::Invalidated
+                rec.scene.len(),
+                4,
+                "one scene record per camera of the tiling"
             );
-            assert!(a.cameras[0].depth.metres.iter().all(|v| v.is_nan()));
+            let valid = a.cameras[0]
+                .depth
+                .metres
+                .iter()
+                .filter(|v| v.is_finite())
+                .count();
+            assert!(valid > 32 * 32 / 2, "step {t}: {valid} valid depth pixels");
         } else {
             assert!(same_step(o, a), "step {t}");
         }
@@ -1480,4 +1495,145 @@ fn four_shards_merged_equal_one_run() {
         std::fs::read(dir.join("out-shard-0/manifest.json")).unwrap(),
         before
     );
+}
+
+/// The scene geometry on the twin (composited by masks, the default): every pixel outside a replaced
+/// state's changed region (its provenance's `changed_runs`) is the source's bit for bit, in RGB and
+/// depth; in a contact-free state that region lies inside the robot's mesh masks — the source's
+/// dilated by `[scene] robot_dilate_px`, the target's — rendered again here, independently of the run;
+/// in contact states the held object is moved; the composed depth is the truth's within a centimetre
+/// on average; and the plate at a step is the twin's own robot-free render there.
+#[test]
+fn outside_the_masks_the_copy_is_the_source_and_the_depth_is_the_scenes() {
+    use ropa::pipeline::augment::from_run_lengths;
+    use ropa::pose::geometry::RigGeometry;
+    use ropa::render::{GeometryJob, RenderContext};
+    let Some(out) = reference() else { return };
+    let dir = fixture().unwrap();
+    let task = Task::load(&dir.join("task.toml")).unwrap();
+    let dilate_px = task.file.scene.robot_dilate_px as usize;
+    let m = manifest(out);
+    let mut ctx = RenderContext::new().unwrap();
+    let geometry = RigGeometry::new(
+        &mut ctx,
+        &task.rig,
+        &mut ropa::robot::visual::MeshCache::new(),
+    )
+    .unwrap();
+    let (mut checked, mut moved, mut depth_err, mut depth_n) = (0, 0, 0.0f64, 0usize);
+    for e in &m.episodes {
+        let prov: EpisodeProvenance =
+            serde_json::from_str(&std::fs::read_to_string(out.join(&e.provenance)).unwrap())
+                .unwrap();
+        let orig = read_episode(&out.join(&e.original), &task.file.episode).unwrap();
+        let aug = read_episode(&out.join(&e.augmented), &task.file.episode).unwrap();
+        let truth = ropa::demo::Truth::load(&out.join(&e.original)).unwrap();
+        let camera = &orig.meta.cameras[0];
+        for rec in prov.replaced() {
+            assert_eq!(rec.depth, DepthOutcome::Geometry);
+            let t = rec.step;
+            let scene = &rec.scene[0];
+            let n = (camera.width * camera.height) as usize;
+            let changed = from_run_lengths(&scene.changed_runs, n).unwrap();
+            let (o, a) = (&orig.steps[t].cameras[0], &aug.steps[t].cameras[0]);
+            for p in (0..n).filter(|&p| !changed[p]) {
+                assert_eq!(
+                    o.rgb.as_raw()[3 * p..3 * p + 3],
+                    a.rgb.as_raw()[3 * p..3 * p + 3],
+                    "{} step {t} pixel {p}: RGB changed outside the masks",
+                    e.augmented
+                );
+                let (x, y) = (o.depth.metres[p], a.depth.metres[p]);
+                assert!(
+                    x.to_bits() == y.to_bits(),
+                    "step {t} pixel {p}: depth {x} became {y} outside the masks"
+                );
+            }
+            let p = rec.perturbation.as_ref().unwrap();
+            let mut mask = |q: [&[f64]; 2]| {
+                let parts = geometry.parts(&task.rig, q).unwrap();
+                ctx.render_geometry(GeometryJob {
+                    camera,
+                    parts: &parts,
+                })
+                .unwrap()
+                .covered()
+            };
+            let src = mask([&rec.original_q[0], &rec.original_q[1]]);
+            let dst = mask([&p.left.q, &p.right.q]);
+            let src = ropa::scene::dilate(
+                &src,
+                camera.width as usize,
+                camera.height as usize,
+                dilate_px,
+            );
+            if scene.object_source_px > 0 {
+                moved += 1;
+                assert!(
+                    rec.in_contact(),
+                    "step {t}: an object moved outside contact"
+                );
+            } else {
+                for q in (0..n).filter(|&q| changed[q]) {
+                    assert!(
+                        src[q] || dst[q],
+                        "step {t} pixel {q}: changed outside the meshes' masks"
+                    );
+                }
+            }
+            // the composed depth against the truth at the written joints
+            let frames = truth
+                .render(&mut ctx, t, &p.left.q, &p.right.q, true)
+                .unwrap();
+            for (d, tr) in a.depth.metres.iter().zip(&frames[0].depth.metres) {
+                if d.is_finite() && tr.is_finite() {
+                    depth_err += f64::from((d - tr).abs());
+                    depth_n += 1;
+                }
+            }
+            checked += 1;
+        }
+    }
+    assert!(checked >= 8, "{checked} replaced states");
+    assert!(moved >= 1, "no contact state moved its held object");
+    let mae = depth_err / depth_n as f64;
+    assert!(mae < 0.01, "depth MAE {mae} m against the truth");
+    // the plate at a step against the twin's own render without the arms (where the plate knows it)
+    let e = &m.episodes[0];
+    let plate_dir = dir.join("plate-check");
+    let mut c = ropa();
+    c.current_dir(dir)
+        .args(["scene", "plate", "--config", "task.toml", "--episode"]);
+    c.arg(out.join(&e.original))
+        .args(["--step", "30", "--out"])
+        .arg(&plate_dir);
+    run_ok(c);
+    let orig = read_episode(&out.join(&e.original), &task.file.episode).unwrap();
+    let q = task.joints.state_qs(&orig.steps[30]).unwrap();
+    let truth = ropa::demo::Truth::load(&out.join(&e.original)).unwrap();
+    let bare = truth.render(&mut ctx, 30, &q[0], &q[1], false).unwrap();
+    let plate = image::open(plate_dir.join("front_plate.png"))
+        .unwrap()
+        .to_rgb8();
+    let free = image::open(plate_dir.join("front_plate_free.png"))
+        .unwrap()
+        .to_luma8();
+    let (mut err, mut known) = (0.0f64, 0usize);
+    for (i, (pp, tp)) in plate.pixels().zip(bare[0].rgb.pixels()).enumerate() {
+        if free.as_raw()[i] > 0 {
+            err += (0..3)
+                .map(|c| f64::from(pp[c].abs_diff(tp[c])))
+                .sum::<f64>()
+                / 3.0;
+            known += 1;
+        }
+    }
+    let unknown = 1.0 - known as f64 / plate.as_raw().len() as f64 * 3.0;
+    let mae = err / known as f64;
+    assert!(
+        mae < 3.0,
+        "plate RGB error {mae} (of 255) over {known} known pixels"
+    );
+    eprintln!("twin plate at step 30: RGB error {mae:.2} of 255 over {known} known pixels, unknown share {unknown:.3}");
+    assert!(unknown < 0.4, "plate unknown share {unknown}");
 }

@@ -243,21 +243,26 @@ fn grippers_close_on_the_object_and_arms_keep_clear() {
     );
 }
 
+/// Every file below `dir` (the meshed model's `meshes/` included), by its path relative to `dir`.
 fn read_all(dir: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut files: Vec<_> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
-    files.sort();
-    files
-        .into_iter()
-        .map(|p| {
-            (
-                p.file_name().unwrap().to_string_lossy().into_owned(),
-                std::fs::read(&p).unwrap(),
-            )
-        })
-        .collect()
+    fn walk(root: &Path, dir: &Path, out: &mut Vec<(String, Vec<u8>)>) {
+        let mut paths: Vec<_> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        paths.sort();
+        for p in paths {
+            if p.is_dir() {
+                walk(root, &p, out);
+            } else {
+                let name = p.strip_prefix(root).unwrap().to_string_lossy().into_owned();
+                out.push((name, std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(dir, dir, &mut out);
+    out
 }
 
 #[test]
@@ -279,11 +284,20 @@ fn files_depth_determinism_and_render_truth() {
     );
     ropa::demo::write_dataset(&dir_b, &options).unwrap();
     let (a, b) = (read_all(&dir_a), read_all(&dir_b));
-    assert_eq!(
-        a.len(),
-        4,
-        "{:?}",
-        a.iter().map(|f| &f.0).collect::<Vec<_>>()
+    // the episode, its truth, task.toml, and the meshed model (URDF, meshes, licences, sources)
+    let names: Vec<&str> = a.iter().map(|f| f.0.as_str()).collect();
+    for want in [
+        "episode_0000.mcap",
+        "episode_0000.truth.json",
+        "task.toml",
+        "ur5_meshes.urdf",
+    ] {
+        assert!(names.contains(&want), "{want} missing: {names:?}");
+    }
+    assert_eq!(a.len(), 4 + ropa::demo::DEMO_MODEL.len() - 1, "{names:?}");
+    assert!(
+        names.iter().any(|n| n.ends_with("ur5/LICENSE")),
+        "{names:?}"
     );
     for (fa, fb) in a.iter().zip(&b) {
         assert_eq!(fa.0, fb.0);

@@ -115,7 +115,7 @@ impl Fixture {
         .clone();
         let text = std::fs::read_to_string(self.dir.join("twin/task.toml"))
             .unwrap()
-            .replace("urdf = \"ur5.urdf\"", "urdf = \"twin/ur5.urdf\"")
+            .replace("urdf = \"ur5_meshes.urdf\"", "urdf = \"twin/ur5_meshes.urdf\"")
             .replace(
                 "path = \".\"",
                 &format!("path = \"{root}\"\nformat = \"lerobot\""),

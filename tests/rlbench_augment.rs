@@ -186,7 +186,10 @@ fn peract2_folders_are_augmented_and_written_back_in_their_own_layout() {
     let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models");
     let twin_task = std::fs::read_to_string(dir.join("twin/task.toml"))
         .unwrap()
-        .replace("urdf = \"ur5.urdf\"", "urdf = \"twin/ur5.urdf\"");
+        .replace(
+            "urdf = \"ur5_meshes.urdf\"",
+            "urdf = \"twin/ur5_meshes.urdf\"",
+        );
     let tail = format!(
         "\n[augment]\nsynth_batch = 3\nframes_in_flight = 20\n\n[synth]\nrgb_model = \"{m}/demo-rgb\"\ndepth_model = \"{m}/demo-depth\"\nsteps = 3\ndepth_steps = 3\n",
         m = models.display()
@@ -606,7 +609,10 @@ fn bad_rlbench_datasets_are_refused_by_name() {
     make_twin(&dir.join("twin"), 16, 0);
     let twin = std::fs::read_to_string(dir.join("twin/task.toml"))
         .unwrap()
-        .replace("urdf = \"ur5.urdf\"", "urdf = \"twin/ur5.urdf\"");
+        .replace(
+            "urdf = \"ur5_meshes.urdf\"",
+            "urdf = \"twin/ur5_meshes.urdf\"",
+        );
     let config = |name: &str, dataset: &str| {
         let text = twin.replace("path = \".\"", dataset);
         std::fs::write(dir.join(name), text).unwrap();
@@ -844,9 +850,10 @@ fn the_twin_converted_by_ropa_is_what_pythons_writer_makes() {
         dir.join("mcap/episode0.truth.json"),
     )
     .unwrap();
-    let twin_task = std::fs::read_to_string(&task)
-        .unwrap()
-        .replace("urdf = \"ur5.urdf\"", "urdf = \"twin/ur5.urdf\"");
+    let twin_task = std::fs::read_to_string(&task).unwrap().replace(
+        "urdf = \"ur5_meshes.urdf\"",
+        "urdf = \"twin/ur5_meshes.urdf\"",
+    );
     let tail = format!(
         "\n[synth]\nrgb_model = \"{m}/demo-rgb\"\ndepth_model = \"{m}/demo-depth\"\nsteps = 2\ndepth_steps = 2\n",
         m = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models").display()

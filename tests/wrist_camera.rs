@@ -84,10 +84,10 @@ fn a_wrist_camera_is_read_augmented_and_rendered_from_its_arm() {
     std::fs::write(
         input.join("task.toml"),
         task_text.replace(
-            "urdf = \"ur5.urdf\"",
+            "urdf = \"ur5_meshes.urdf\"",
             &format!(
                 "urdf = {:?}",
-                dir.join("twin/ur5.urdf").display().to_string()
+                dir.join("twin/ur5_meshes.urdf").display().to_string()
             ),
         ),
     )

@@ -102,6 +102,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
                         || n.ends_with(".truth.json")
                         || n == "task.toml"
                         || n == "ur5.urdf"
+                        || n == crate::demo::DEMO_URDF_NAME
                 })
                 .collect();
             if let Some(first) = taken.first() {

@@ -19,6 +19,7 @@ pub mod inspect;
 pub mod merge;
 pub mod render_skeleton;
 pub mod robot;
+pub mod scene;
 pub mod slurm;
 pub mod train;
 
@@ -64,6 +65,9 @@ enum Command {
     Inspect(inspect::InspectArgs),
     /// Render the skeleton of the recorded joint state at one step, at the episode's camera calibration.
     RenderSkeleton(render_skeleton::RenderSkeletonArgs),
+    /// The scene geometry of an episode: the robot's mesh render (labels, depth, normals) and the robot-free plate.
+    #[command(subcommand)]
+    Scene(scene::SceneCommand),
     /// Per-step contact flags of each arm from joint-torque residuals.
     Contacts(contacts::ContactsArgs),
     /// Generate the synthetic demo dataset with ground truth (or `render-truth` at other joints).
@@ -104,6 +108,7 @@ pub fn main() -> ExitCode {
         Command::Convert(args) => convert::run(&args),
         Command::RenderSkeleton(args) => render_skeleton::run(&args),
         Command::Contacts(args) => contacts::run(&args),
+        Command::Scene(cmd) => scene::run(cmd),
         Command::DemoData(args) => demo::run(&args),
     };
     match result {

@@ -15,8 +15,13 @@
 //!   [`episode_config`], plus the Metadata record [`scene::SCENE_RECORD`] (key `scene`, JSON
 //!   [`scene::SceneDescription`]).
 //! - `episode_{i:04}.truth.json`: `{"contact":{"left":[0,1,…],"right":[…]},"phase":[…],"object_poses":[…]}`.
-//! - once: `ur5.urdf` (the bundled model) and `task.toml` ([`task_toml`]), so that
-//!   `ropa <command> --config DIR/task.toml` runs on the data.
+//! - once: `ur5_meshes.urdf` with its `meshes/` (the bundled meshed model, [`DEMO_MODEL`], licences
+//!   included) and `task.toml` ([`task_toml`]), so that `ropa <command> --config DIR/task.toml` runs on
+//!   the data.
+//!
+//! The twin draws its robot with that model's meshes in their plain materials (the URDF's colours,
+//! Lambert shading), not in skeleton colours, so a model trained on it cannot learn to paint the
+//! skeleton; its truth renderer ([`Truth`]) draws the same meshes.
 //!
 //! Imports `robot`, `render` and `episode`; nothing imports it but `cli`.
 
@@ -34,8 +39,10 @@ use crate::episode::{
     ArmAction, ArmState, CameraConfig, CameraFrame, DepthImage, EpisodeConfig, EpisodeMeta, Step,
     WriteOptions,
 };
+use crate::pose::geometry::RigGeometry;
 use crate::render::RenderContext;
 use crate::robot::rig::{Arm, Rig, Side};
+use crate::robot::visual::{MeshCache, MeshFile};
 use crate::robot::{Pose, RobotModel};
 pub use motion::{ArmTrack, Motion, PHASES};
 use scene::{
@@ -43,8 +50,59 @@ use scene::{
     SCENE_FORMAT_VERSION,
 };
 
-/// The bundled UR5 + 2F-85 URDF.
-pub const UR5_URDF: &str = include_str!("../../assets/robots/ur5/ur5.urdf");
+include!(concat!(env!("OUT_DIR"), "/demo_model.rs"));
+
+/// The file name of the twin's meshed model (the first file of [`DEMO_MODEL`]).
+pub const DEMO_URDF_NAME: &str = "ur5_meshes.urdf";
+
+/// The twin's URDF: the bundled UR5 + 2F-85 with its meshes (`assets/robots/ur5/ur5_meshes.urdf`).
+pub fn demo_urdf() -> Result<&'static str, DemoError> {
+    DEMO_MODEL
+        .iter()
+        .find(|(name, _)| *name == DEMO_URDF_NAME)
+        .and_then(|(_, bytes)| std::str::from_utf8(bytes).ok())
+        .ok_or_else(|| DemoError::Scene(format!("the embedded model has no {DEMO_URDF_NAME}")))
+}
+
+/// The twin's meshes, parsed once per process from the embedded files.
+fn demo_mesh_files() -> Result<&'static [(PathBuf, std::sync::Arc<MeshFile>)], DemoError> {
+    type Parsed = Result<Vec<(PathBuf, std::sync::Arc<MeshFile>)>, String>;
+    static FILES: std::sync::OnceLock<Parsed> = std::sync::OnceLock::new();
+    let parsed = FILES.get_or_init(|| {
+        DEMO_MODEL
+            .iter()
+            .filter(|(name, _)| {
+                name.ends_with(".dae") || name.ends_with(".stl") || name.ends_with(".obj")
+            })
+            .map(|(name, bytes)| {
+                // served under the path a relative URI of the model resolves to, named in memory
+                let shown = PathBuf::from(format!("<ropa demo model>/{name}"));
+                crate::robot::visual::parse_mesh("demo", name, &shown, bytes)
+                    .map(|m| (PathBuf::from(name), std::sync::Arc::new(m)))
+                    .map_err(|e| e.to_string())
+            })
+            .collect()
+    });
+    parsed
+        .as_ref()
+        .map(|v| v.as_slice())
+        .map_err(|e| DemoError::Scene(e.clone()))
+}
+
+/// A mesh cache serving the twin's meshes from memory.
+pub fn demo_meshes() -> Result<MeshCache, DemoError> {
+    let mut cache = MeshCache::new();
+    for (path, file) in demo_mesh_files()? {
+        cache.preload(path.clone(), file.clone());
+    }
+    Ok(cache)
+}
+
+/// The twin's rig geometry in `ctx` (its meshes added once per context).
+pub fn demo_geometry(ctx: &mut RenderContext, rig: &Rig) -> Result<RigGeometry, DemoError> {
+    let mut cache = demo_meshes()?;
+    RigGeometry::new(ctx, rig, &mut cache).map_err(|e| DemoError::Scene(e.to_string()))
+}
 /// Table top height (world z), m.
 pub const TABLE_HEIGHT_M: f64 = 0.0;
 /// Log time of step 0, ns.
@@ -213,12 +271,14 @@ pub struct DemoEpisode {
     pub scene: SceneDescription,
 }
 
-/// The demo rig (the bundled URDF, bases at `y = ±0.45` facing each other), as `configs/demo.toml`.
+/// The demo rig (the bundled meshed URDF, bases at `y = ±0.45` facing each other), as
+/// `configs/demo.toml`.
 pub fn demo_rig() -> Result<Rig, DemoError> {
+    let urdf = demo_urdf()?;
     let arm = |side: Side, y: f64, yaw: f64| -> Result<Arm, DemoError> {
-        let model = RobotModel::from_urdf_str(UR5_URDF, Path::new("ur5.urdf"), None, "tcp")?;
+        let model = RobotModel::from_urdf_str(urdf, Path::new(DEMO_URDF_NAME), None, "tcp")?;
         let config = crate::robot::rig::ArmConfig {
-            urdf: "ur5.urdf".into(),
+            urdf: DEMO_URDF_NAME.into(),
             base_link: None,
             tcp: "tcp".into(),
             world_from_base: Some(crate::robot::rig::PoseConfig {
@@ -238,7 +298,7 @@ pub fn demo_rig() -> Result<Rig, DemoError> {
             side,
             model,
             &config,
-            Path::new("ur5.urdf"),
+            Path::new(DEMO_URDF_NAME),
         )?)
     };
     Ok(Rig {
@@ -461,13 +521,15 @@ fn render_view(
     ctx: &mut RenderContext,
     desc: &SceneDescription,
     rig: &Rig,
+    geometry: &RigGeometry,
     camera: &CameraSpec,
     q: [&[f64]; 2],
     closed: [bool; 2],
     world_from_object: &Pose,
     with_arms: bool,
 ) -> Result<CameraFrame, DemoError> {
-    let scene = scene::build_scene(desc, rig, q, closed, world_from_object, with_arms)?;
+    let arms = with_arms.then_some(geometry);
+    let scene = scene::build_scene(desc, rig, q, closed, world_from_object, arms)?;
     let cam = scene::render_camera(camera)?;
     let frame = ctx.render_scene(&cam, &scene)?;
     Ok(CameraFrame {
@@ -491,6 +553,7 @@ pub fn render_episode(
     rig: &Rig,
     episode: &DemoEpisode,
 ) -> Result<Vec<Vec<CameraFrame>>, DemoError> {
+    let geometry = demo_geometry(ctx, rig)?;
     let m = &episode.motion;
     let mut out = Vec::with_capacity(m.phase.len());
     for k in 0..m.phase.len() {
@@ -501,6 +564,7 @@ pub fn render_episode(
                 ctx,
                 &episode.scene,
                 rig,
+                &geometry,
                 cam,
                 [&m.arms[0].q[k], &m.arms[1].q[k]],
                 truth.gripper_closed,
@@ -657,16 +721,22 @@ pub fn write_episode_files(
     Ok((path, report.bytes))
 }
 
-/// Generate the whole dataset into `dir`: `ur5.urdf`, `task.toml`, and per episode the MCAP file and
-/// its truth sidecar. One [`RenderContext`] renders every frame.
+/// Generate the whole dataset into `dir`: the meshed model (`ur5_meshes.urdf`, `meshes/`),
+/// `task.toml`, and per episode the MCAP file and its truth sidecar. One [`RenderContext`] renders every frame.
 pub fn write_dataset(dir: &Path, options: &DemoOptions) -> Result<DatasetReport, DemoError> {
     options.validate()?;
     std::fs::create_dir_all(dir).map_err(io_err(dir, "cannot create the output directory"))?;
-    write_atomic(&dir.join("ur5.urdf"), UR5_URDF.as_bytes())?;
+    for (name, bytes) in DEMO_MODEL {
+        let path = dir.join(name);
+        if let Some(parent) = path.parent() {
+            std::fs::create_dir_all(parent).map_err(io_err(parent, "cannot create a directory"))?;
+        }
+        write_atomic(&path, bytes)?;
+    }
     let task = dir.join("task.toml");
     write_atomic(
         &task,
-        task_toml("ur5.urdf", ".", options.cameras).as_bytes(),
+        task_toml(DEMO_URDF_NAME, ".", options.cameras).as_bytes(),
     )?;
     let rig = demo_rig()?;
     let mut ctx = RenderContext::new()?;
@@ -755,6 +825,8 @@ pub struct Truth {
     file: PathBuf,
     desc: SceneDescription,
     rig: Rig,
+    /// The rig's meshes in the context they were added to (by its id).
+    geometry: std::sync::Mutex<Option<(u64, RigGeometry)>>,
 }
 
 impl Truth {
@@ -768,6 +840,7 @@ impl Truth {
             file: episode_file.to_path_buf(),
             desc,
             rig,
+            geometry: std::sync::Mutex::new(None),
         })
     }
 
@@ -819,6 +892,16 @@ impl Truth {
             world_from_object =
                 world_from_tcp * scene::pose_from_array("tcp_from_object", &tcp_from_object)?;
         }
+        let mut cached = self
+            .geometry
+            .lock()
+            .map_err(|_| DemoError::Scene("the truth renderer's lock is poisoned".into()))?;
+        if cached.as_ref().map(|(id, _)| *id) != Some(ctx.id()) {
+            *cached = Some((ctx.id(), demo_geometry(ctx, rig)?));
+        }
+        let Some((_, geometry)) = cached.as_ref() else {
+            return Err(DemoError::Scene("no rig geometry".into()));
+        };
         desc.cameras
             .iter()
             .map(|cam| {
@@ -826,6 +909,7 @@ impl Truth {
                     ctx,
                     desc,
                     rig,
+                    geometry,
                     cam,
                     [&qs[0], &qs[1]],
                     truth.gripper_closed,

@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use super::motion::JOINT_LINKS;
 use super::DemoError;
+use crate::pose::geometry::RigGeometry;
 use crate::render::{self, ArmSide, ArmSkeleton, Light, Primitive, Scene, Shape};
 use crate::robot::rig::{Arm, Rig, Side};
 use crate::robot::{frame_pose, Pose, RobotData};
@@ -134,7 +135,8 @@ pub struct SceneDescription {
     pub cameras: Vec<CameraSpec>,
     /// World pose of each arm's base, left then right.
     pub world_from_base: [[f64; 7]; 2],
-    /// Colour of each arm's links, left then right.
+    /// Colour of each arm's links, left then right (the skeleton-drawn twin's; the meshed twin draws
+    /// the model's own materials, and keeps the field for the records it reads).
     pub arm_colours: [[u8; 3]; 2],
     /// Per-step truth.
     pub steps: Vec<StepTruth>,
@@ -282,14 +284,15 @@ pub fn arm_skeleton(
     })
 }
 
-/// The scene with the arms at `q` (7 values each) and the object at `world_from_object`.
+/// The scene with the arms at `q` (7 values each; drawn with the rig's meshes in their materials when
+/// `arms` is given) and the object at `world_from_object`.
 pub fn build_scene(
     desc: &SceneDescription,
     rig: &Rig,
     q: [&[f64]; 2],
-    closed: [bool; 2],
+    _closed: [bool; 2],
     world_from_object: &Pose,
-    with_arms: bool,
+    arms: Option<&RigGeometry>,
 ) -> Result<Scene, DemoError> {
     let mut primitives = vec![
         Primitive {
@@ -310,27 +313,11 @@ pub fn build_scene(
         },
     ];
     primitives.extend(object_primitives(&desc.object, world_from_object));
-    for (a, side) in Side::BOTH.into_iter().enumerate() {
-        if !with_arms {
-            break;
-        }
-        let arm = rig.arm(side);
-        let mut data = RobotData::new(&arm.model);
-        let skeleton = arm_skeleton(arm, &mut data, q[a], closed[a])?;
-        let colour = desc.arm_colours[a];
-        let dark = colour.map(|c| c / 2);
-        let options = render::SkeletonOptions {
-            palette: render::Palette {
-                joints: vec![dark],
-                links: [colour, colour],
-                gripper_open: [200, 200, 200],
-                gripper_closed: [90, 90, 90],
-            },
-            ..render::SkeletonOptions::default()
-        };
+    if let Some(geometry) = arms {
         primitives.extend(
-            render::skeleton_primitives(std::slice::from_ref(&skeleton), &options)
-                .map_err(|e| DemoError::Scene(format!("{} arm: {e}", side.name())))?,
+            geometry
+                .primitives(rig, q)
+                .map_err(|e| DemoError::Scene(format!("arms: {e}")))?,
         );
     }
     let lights = desc

@@ -489,7 +489,9 @@ pub fn evaluate(task: &Task, dir: &Path) -> anyhow::Result<EvalReport> {
                     .push(format!("{} step {t}: {why}", check.name)),
             }
             if let (Some(scene), Some(ctx)) = (&scene, ctx.as_mut()) {
-                let depth = record.is_some_and(|s| s.depth == DepthOutcome::Synthesised);
+                let depth = record.is_some_and(|s| {
+                    matches!(s.depth, DepthOutcome::Synthesised | DepthOutcome::Geometry)
+                });
                 r.images += compare_images(ctx, scene, task, t, &o, &a, depth, &mut fig)?;
             }
         }

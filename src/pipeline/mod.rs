@@ -1,6 +1,7 @@
 //! Stages that join the others: views of an episode (cameras or a 2×2 tiling), training pairs
 //! exported from episodes ([`export`]), the augmentation job and its scale-out ([`merge`] of shards,
-//! [`cluster`]: Slurm scripts, one process per GPU), and the rig check against an episode ([`check`]).
+//! [`cluster`]: Slurm scripts, one process per GPU), the rig check against an episode ([`check`]), and
+//! the scene-geometry stage's view of an episode as files ([`scene_tools`]).
 
 pub mod augment;
 pub mod check;
@@ -11,6 +12,7 @@ pub mod export;
 pub mod merge;
 pub mod npy;
 pub mod report;
+pub mod scene_tools;
 pub mod to_aloha;
 pub mod to_lerobot;
 pub mod to_rlbench;

@@ -20,7 +20,6 @@
 //! depth_strength = 0.8       # depth img2img strength from the source depth colormap
 //! seed = 0
 //! batch_size = 8             # frames per denoising batch
-//! composite_dilate_px = 0    # > 0: keep source pixels outside the dilated source + target skeletons
 //! threads = 0                # CPU threads for torch; 0: the cores other processes leave idle
 //! # depth_near_m / depth_far_m: the colormap range (default: the depth model's training range)
 //! ```
@@ -92,8 +91,9 @@ pub struct SynthConfig {
     pub seed: u64,
     /// Frames per denoising batch.
     pub batch_size: u32,
-    /// Keep source pixels outside the source and target skeletons dilated by this many pixels (0: off).
-    pub composite_dilate_px: u32,
+    /// Moved to `[scene] robot_dilate_px` (kept only to name the move when a config still sets it).
+    #[serde(skip_serializing)]
+    pub composite_dilate_px: Option<u32>,
     /// CPU threads for torch; 0: `OMP_NUM_THREADS` when set, else the cores that other processes leave
     /// idle (see [`SynthConfig::torch_threads`]).
     pub threads: usize,
@@ -117,7 +117,7 @@ impl Default for SynthConfig {
             depth_strength: 0.8,
             seed: 0,
             batch_size: 8,
-            composite_dilate_px: 0,
+            composite_dilate_px: None,
             threads: 0,
             depth_near_m: None,
             depth_far_m: None,
@@ -159,10 +159,9 @@ impl SynthConfig {
                 return Err(format!("synth.{field} = {v}: expected 1 to {hi}"));
             }
         }
-        if self.composite_dilate_px > 1024 {
+        if let Some(px) = self.composite_dilate_px {
             return Err(format!(
-                "synth.composite_dilate_px = {}: expected 0 to 1024",
-                self.composite_dilate_px
+                "synth.composite_dilate_px = {px}: moved to [scene] robot_dilate_px (frames are now composed by the robot's mesh masks by default; [scene] composite = \"whole_frame\" replaces the whole frame as the paper does)"
             ));
         }
         for (name, v) in [

@@ -195,6 +195,8 @@ pub struct TaskFile {
     pub augment: AugmentConfig,
     #[serde(default)]
     pub synth: SynthConfig,
+    #[serde(default)]
+    pub scene: crate::scene::SceneConfig,
 }
 
 /// A validated task.
@@ -234,6 +236,7 @@ impl Task {
         file.skeleton.validate().map_err(|e| bad(e.to_string()))?;
         file.augment.validate().map_err(bad)?;
         file.synth.validate().map_err(bad)?;
+        file.scene.validate().map_err(bad)?;
         if let Some(name) = file
             .skeleton
             .tile_order

@@ -5,11 +5,15 @@
 //!    every k-th state (`[perturb] every_k`, never frame 0) perturbed and solved by IK
 //!    ([`crate::perturb::perturb_state`]; a state with no feasible perturbation is kept as recorded),
 //!    the skeleton images of the new joint state per view ([`crate::pipeline::views::Views`]: each
-//!    camera, or four tiled 2×2), composite masks and the report's images;
+//!    camera, or four tiled 2×2), the scene geometry ([`geometry`]: the robot's meshes at the
+//!    recorded and the new joints, each fixed camera's robot-free plate, the held object carried,
+//!    the frame composed by masks — `[scene]`) and the report's images;
 //! 2. [`synthesise`] (the thread holding the Python interpreter): RGB from the source image, the
 //!    skeleton and the goal; depth from the source depth colormap, the new RGB and the skeleton (when
-//!    `[synth] depth_model` is set; otherwise the replaced depth is written invalid, and the
-//!    provenance says so);
+//!    `[synth] depth_model` is set, and for a composed frame only when geometry left depth pixels to
+//!    fill; otherwise those pixels are written invalid, and the provenance says so); the write
+//!    stage pastes the synthesis into the composed frame where the masks say (the target robot,
+//!    scene pixels nothing else knows), so every other pixel is the source's or geometry's;
 //! 3. [`write`]: the augmented copy of the episode — replaced states carry the synthesised images, the
 //!    new joint state and the action labels (`[perturb] label_mode`), every other step is written as
 //!    read — then its provenance, report images, the original's byte copy and its manifest entry.
@@ -40,8 +44,8 @@
 //! perturbations and synthesis noise are seeded per state ([`crate::task::seed`]).
 
 pub mod aloha;
-mod composite;
 pub mod convert_out;
+mod geometry;
 pub mod lerobot;
 pub mod output;
 mod produce;
@@ -59,7 +63,8 @@ use anyhow::Context;
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::Serialize;
 
-pub use composite::dilate;
+pub use crate::scene::dilate;
+pub use geometry::{build_plates, from_run_lengths, run_lengths, ViewScene};
 pub use output::{Manifest, ManifestEpisode, ManifestFile};
 use produce::{Msg, Stages};
 pub use records::{

@@ -1,7 +1,9 @@
 //! The CPU stages of `ropa augment`, on their own thread, one episode after the other:
-//! contact (one joints-only read) → read (the one full pass over the episode) → perturb (+ IK) for
-//! every k-th state → render (target skeletons per view, composite masks, report images) → batches
-//! of k-th states sent to the synthesis thread. Only k-th states travel (the other steps are copied
+//! contact (one joints-only read) → plate (one pass over the sampled frames: the robot-free plate of
+//! each fixed camera, [`super::geometry`]) → read (the one full pass over the episode) → perturb
+//! (+ IK) for every k-th state → render (target skeletons per view, the robot's meshes at the
+//! recorded and the new joints, the held object carried, the composed frame, report images) →
+//! batches of k-th states sent to the synthesis thread. Only k-th states travel (the other steps are copied
 //! from the input file by the writer); a batch closes after `synth_batch` replaced states or
 //! `frames_in_flight / 2` steps, so at most `frames_in_flight` steps' images are held.
 
@@ -13,7 +15,7 @@ use std::time::Instant;
 use anyhow::Context;
 use nalgebra::Rotation3;
 
-use super::composite::skeleton_mask;
+use super::geometry::{build_plates, compose_state, GeometryCache, StateScene};
 use super::records::{DepthOutcome, StateOutcome, StateRecord};
 use crate::episode::rewrite::MessageRef;
 use crate::episode::{DepthImage, EpisodeMeta, EpisodeReader, RgbImage, Step, StepMessage};
@@ -46,8 +48,9 @@ pub(super) struct Job {
     pub source_depth: Vec<DepthImage>,
     /// Target skeleton per view.
     pub skeleton: Vec<RgbImage>,
-    /// Composite mask per view (1 = synthesised pixel), when `composite_dilate_px > 0`.
-    pub mask: Vec<Vec<bool>>,
+    /// The composed frame per camera (`[scene] composite = "masks"`; `None`: the whole frame is
+    /// synthesised).
+    pub scene: Option<StateScene>,
     /// The perturbation.
     pub perturbation: Perturbation,
 }
@@ -111,8 +114,17 @@ pub(super) fn produce(
     tx: &SyncSender<Msg>,
 ) -> anyhow::Result<()> {
     let mut ctx: Option<RenderContext> = None;
+    let mut geometry = GeometryCache::default();
     for (index, file) in files {
-        let Err(err) = produce_episode(task, *index, file, report_states, &mut ctx, tx) else {
+        let Err(err) = produce_episode(
+            task,
+            *index,
+            file,
+            report_states,
+            &mut ctx,
+            &mut geometry,
+            tx,
+        ) else {
             continue;
         };
         let failed = Msg::Failed {
@@ -140,6 +152,10 @@ struct Episode<'a> {
     picks: [std::collections::VecDeque<usize>; 2],
     /// The scene of a `ropa demo-data` episode (the report shows the true image).
     demo: Option<crate::demo::Truth>,
+    /// The rig's meshes (`[scene] composite = "masks"`).
+    geometry: Option<&'a crate::pose::geometry::RigGeometry>,
+    /// The robot-free plate of each camera (by camera index; `None` for a mounted camera).
+    plates: Vec<Option<crate::scene::Plate>>,
     stages: Stages,
 }
 
@@ -149,6 +165,7 @@ fn produce_episode(
     file: &Path,
     report_states: usize,
     ctx: &mut Option<RenderContext>,
+    geometry: &mut GeometryCache,
     tx: &SyncSender<Msg>,
 ) -> anyhow::Result<()> {
     let mut stages = Stages::new();
@@ -204,6 +221,15 @@ fn produce_episode(
             .to_rotation_matrix(),
     };
     let scratch = PerturbScratch::new(&views.rig);
+    let (geometry, plates) = if task.file.scene.composite == crate::scene::Composite::Masks {
+        let t0 = Instant::now();
+        let g = geometry.get(ctx, &views.rig)?;
+        add(&mut stages, "geometry", t0);
+        let plates = build_plates(task, &reader, &views, ctx, g, file, &mut stages)?;
+        (Some(g), plates)
+    } else {
+        (None, Vec::new())
+    };
     let name = file
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
@@ -219,6 +245,8 @@ fn produce_episode(
         options: skeleton_options(task),
         picks: report_picks(task, steps, &contacts_of_views, report_states),
         demo: crate::demo::Truth::load(file).ok(),
+        geometry,
+        plates,
         stages,
     };
     let aug = &task.file.augment;
@@ -301,6 +329,7 @@ impl Episode<'_> {
             });
         };
         let t0 = Instant::now();
+        let geometry_before = self.stages.get("geometry").copied().unwrap_or(0.0);
         let arms = self
             .views
             .arm_skeletons([&p.left.q, &p.right.q])
@@ -313,7 +342,9 @@ impl Episode<'_> {
         if self.pick(t, record.in_contact()) {
             shown = Some(self.report_images(ctx, &step, &arms, &record)?);
         }
-        add(&mut self.stages, "render", t0);
+        // the render stage without the scene geometry (timed on its own)
+        let geometry_s = self.stages.get("geometry").copied().unwrap_or(0.0) - geometry_before;
+        *self.stages.entry("render".into()).or_default() += t0.elapsed().as_secs_f64() - geometry_s;
         // the writer needs the recorded joints only: the images (copied into the job) are dropped
         // here, not held again for every state in flight
         let step = Step {
@@ -367,6 +398,7 @@ impl Episode<'_> {
                 .with_context(|| format!("step {t}"))?,
             synthesis_seeds: Vec::new(),
             depth: DepthOutcome::None,
+            scene: Vec::new(),
             messages: Vec::new(),
             ik_failed: false,
         })
@@ -416,6 +448,7 @@ impl Episode<'_> {
             original_action: actions,
             synthesis_seeds: Vec::new(),
             depth: DepthOutcome::None,
+            scene: Vec::new(),
             messages: Vec::new(),
             ik_failed: false,
         };
@@ -441,7 +474,7 @@ impl Episode<'_> {
     /// The render stage of a replaced state: target skeletons per view, composite masks, sources.
     #[allow(clippy::too_many_arguments)]
     fn render(
-        &self,
+        &mut self,
         ctx: &mut RenderContext,
         step: &Step,
         record: &StateRecord,
@@ -450,23 +483,27 @@ impl Episode<'_> {
         seed: u64,
         perturbation: Perturbation,
     ) -> anyhow::Result<Job> {
-        let task = self.task;
         let skeleton = self.views.skeletons(ctx, arms, &self.options)?;
-        let px = task.file.synth.composite_dilate_px;
-        let mask = if px > 0 {
-            let src_arms = self
-                .views
-                .arm_skeletons([&record.original_q[0], &record.original_q[1]])
-                .with_context(|| format!("step {}: source skeleton", record.step))?;
-            let src = self.views.skeletons(ctx, &src_arms, &self.options)?;
-            let background = task.file.skeleton.background;
-            skeleton
-                .iter()
-                .zip(&src)
-                .map(|(a, b)| skeleton_mask(&[a, b], background, px))
-                .collect()
-        } else {
-            Vec::new()
+        let scene = match self.geometry {
+            Some(g) => {
+                let t0 = Instant::now();
+                let s = compose_state(
+                    &self.task.file.scene,
+                    ctx,
+                    g,
+                    &self.views,
+                    &self.plates,
+                    record.step,
+                    step,
+                    &record.original_q,
+                    &perturbation,
+                    record.contact,
+                )
+                .with_context(|| format!("step {}: scene geometry", record.step))?;
+                add(&mut self.stages, "geometry", t0);
+                Some(s)
+            }
+            None => None,
         };
         Ok(Job {
             item,
@@ -474,7 +511,7 @@ impl Episode<'_> {
             source: self.views.rgb(step)?,
             source_depth: self.views.depth(step),
             skeleton,
-            mask,
+            scene,
             perturbation,
         })
     }

@@ -37,6 +37,9 @@ pub enum DepthOutcome {
     Synthesised,
     /// No depth model: written invalid.
     Invalidated,
+    /// Composed from geometry: the robot's mesh depth, the plate, the moved object and the recorded
+    /// depth; the depth model (when set) filled the pixels none of these knew (`scene` counts them).
+    Geometry,
 }
 
 impl DepthOutcome {
@@ -86,6 +89,10 @@ pub struct StateRecord {
     /// What the replaced depth holds.
     #[serde(default, skip_serializing_if = "DepthOutcome::is_none")]
     pub depth: DepthOutcome,
+    /// Per camera of a state composed by masks: where its pixels came from, and the held object
+    /// moved.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub scene: Vec<super::geometry::ViewScene>,
     /// The messages of the input written with new values (a replaced state's joint states, actions,
     /// images and depth); every other message of the copy is the input's, byte for byte.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]

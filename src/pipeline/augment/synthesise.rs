@@ -1,15 +1,15 @@
 //! The synthesis stage of `ropa augment` (the thread holding the Python interpreter): the RGB of each
 //! view of a batch of replaced states from the source image, the target skeleton and the goal, then
-//! (with a depth model) the depth from the source depth colormap, the new RGB and the skeleton; with
-//! compositing, source pixels outside the masks. One call per state keeps each state's seeds
-//! independent of how states are batched.
+//! (with a depth model) the depth from the source depth colormap, the new RGB and the skeleton — for
+//! a state composed by masks only when the composition left depth pixels to fill. The outputs are
+//! whole views; the write stage pastes them into the composed frames. One call per state keeps each
+//! state's seeds independent of how states are batched.
 
 use std::path::Path;
 
 use anyhow::Context;
 use numpy::ndarray::{Array3, Array4, Axis, Slice};
 
-use super::composite::{composite_depth, composite_rgb};
 use super::produce::{Job, Stages};
 use crate::episode::{DepthImage, RgbImage};
 use crate::synth::{ModelSource, SampleSettings, Synthesiser};
@@ -24,10 +24,10 @@ pub(super) struct Models {
     pub threads: usize,
 }
 
-/// The synthesised images of one replaced state, per view.
+/// The synthesised images of one replaced state, per view (whole views, before compositing).
 pub(super) struct Synthesised {
     pub rgb: Vec<RgbImage>,
-    /// `None` without a depth model.
+    /// `None` without a depth model, or when the composition left no depth to fill.
     pub depth: Option<Vec<DepthImage>>,
 }
 
@@ -187,20 +187,24 @@ pub(super) fn synthesise(
         rgb.slice_axis_mut(Axis(0), range(j)).assign(&out);
     }
     *stages.entry("synth_rgb".into()).or_default() += t0.elapsed().as_secs_f64();
-    for (j, job) in jobs.iter().enumerate() {
-        for (v, mask) in job.mask.iter().enumerate() {
-            let mut view = rgb.index_axis_mut(Axis(0), j * nv + v);
-            if let Some(o) = view.as_slice_mut() {
-                composite_rgb(o, job.source[v].as_raw(), mask);
-            }
-        }
-    }
+    // a state composed by masks needs the depth model only where geometry left pixels to fill
+    let needs_depth: Vec<bool> = jobs
+        .iter()
+        .map(|job| match &job.scene {
+            None => true,
+            Some(scene) => scene.composed.iter().any(|(_, c)| c.counts.depth_fill > 0),
+        })
+        .collect();
     let depth = match &models.depth {
         None => None,
+        Some(_) if !needs_depth.contains(&true) => None,
         Some((dm, near, far)) => {
             let t0 = std::time::Instant::now();
             let mut all = Array3::<f32>::from_elem((jobs.len() * nv, h, w), f32::NAN);
             for (j, job) in jobs.iter().enumerate() {
+                if !needs_depth[j] {
+                    continue;
+                }
                 let out = dm
                     .depth(
                         x.depth.slice_axis(Axis(0), range(j)),
@@ -213,19 +217,13 @@ pub(super) fn synthesise(
                     )
                     .with_context(|| format!("depth synthesis, {}", what.display()))?;
                 all.slice_axis_mut(Axis(0), range(j)).assign(&out);
-                for (v, mask) in job.mask.iter().enumerate() {
-                    let mut view = all.index_axis_mut(Axis(0), j * nv + v);
-                    if let Some(o) = view.as_slice_mut() {
-                        composite_depth(o, &job.source_depth[v], mask);
-                    }
-                }
             }
             *stages.entry("synth_depth".into()).or_default() += t0.elapsed().as_secs_f64();
             Some(all)
         }
     };
     let mut out = Vec::with_capacity(jobs.len());
-    for j in 0..jobs.len() {
+    for (j, &needs) in needs_depth.iter().enumerate() {
         let mut views = Vec::with_capacity(nv);
         let mut depths = Vec::with_capacity(nv);
         for v in 0..nv {
@@ -235,7 +233,7 @@ pub(super) fn synthesise(
                 RgbImage::from_raw(size.0, size.1, data)
                     .ok_or_else(|| anyhow::anyhow!("synthesised image size"))?,
             );
-            if let Some(d) = &depth {
+            if let Some(d) = depth.as_ref().filter(|_| needs) {
                 depths.push(DepthImage {
                     width: size.0,
                     height: size.1,
@@ -245,7 +243,7 @@ pub(super) fn synthesise(
         }
         out.push(Synthesised {
             rgb: views,
-            depth: depth.is_some().then_some(depths),
+            depth: (depth.is_some() && needs).then_some(depths),
         });
     }
     Ok(out)

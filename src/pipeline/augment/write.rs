@@ -216,20 +216,45 @@ impl Current {
         }
         let (w, h) = self.views.size();
         let synthesised_depth = synth.depth.is_some();
-        let depth = synth.depth.unwrap_or_else(|| {
-            vec![
-                DepthImage {
-                    width: w,
-                    height: h,
-                    metres: vec![f32::NAN; w as usize * h as usize],
-                };
-                self.views.len()
-            ]
+        let model_depth = synth.depth.map(|d| {
+            self.views
+                .untile_depth(&d)
+                .into_iter()
+                .collect::<BTreeMap<usize, DepthImage>>()
         });
         let mut rgb: BTreeMap<usize, RgbImage> =
             self.views.untile(&synth.rgb)?.into_iter().collect();
-        let mut dep: BTreeMap<usize, DepthImage> =
-            self.views.untile_depth(&depth).into_iter().collect();
+        let mut dep: BTreeMap<usize, DepthImage> = match &job.scene {
+            // composed by masks: the synthesis only where the composition left pixels
+            Some(scene) => {
+                let mut dep = BTreeMap::new();
+                for (c, composed) in &scene.composed {
+                    if let Some(img) = rgb.get_mut(c) {
+                        *img = crate::scene::paste_rgb(composed, img.as_raw());
+                    }
+                    let model = model_depth
+                        .as_ref()
+                        .and_then(|m| m.get(c))
+                        .map(|d| d.metres.as_slice());
+                    if let Some(d) = crate::scene::fill_depth(composed, model) {
+                        dep.insert(*c, d);
+                    }
+                }
+                rec.scene = scene.records.clone();
+                dep
+            }
+            None => model_depth.unwrap_or_else(|| {
+                let blank = vec![
+                    DepthImage {
+                        width: w,
+                        height: h,
+                        metres: vec![f32::NAN; w as usize * h as usize],
+                    };
+                    self.views.len()
+                ];
+                self.views.untile_depth(&blank).into_iter().collect()
+            }),
+        };
         if let Some(shown) = item.shown.take() {
             let (Some(s), Some(d)) = (rgb.get(&0), dep.get(&0)) else {
                 anyhow::bail!("internal: no first camera in the synthesised views");
@@ -260,10 +285,10 @@ impl Current {
             };
             self.add_edit(m, edit, fields, rec)?;
         }
-        rec.depth = if synthesised_depth {
-            DepthOutcome::Synthesised
-        } else {
-            DepthOutcome::Invalidated
+        rec.depth = match (&job.scene, synthesised_depth) {
+            (Some(_), _) => DepthOutcome::Geometry,
+            (None, true) => DepthOutcome::Synthesised,
+            (None, false) => DepthOutcome::Invalidated,
         };
         Ok(())
     }
